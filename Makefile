@@ -1,0 +1,61 @@
+# dpocc: one-command setup, tests, demo. `make help` lists the targets.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3 2>/dev/null)
+VENV ?= .venv
+# Installed before anything that depends on torch: a bare `torch` requirement would pull a
+# multi-GB CUDA build. Override for a GPU machine, e.g. TORCH_SPEC='torch==2.13.0' with an index.
+TORCH_SPEC ?= torch==2.13.0
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip --disable-pip-version-check
+STAMP := $(VENV)/.dpocc-installed
+SPEC_FILE := $(VENV)/.torch-spec
+PYTEST_ARGS ?=
+
+.PHONY: help setup test test-all lint format demo bench clean
+
+help: ## list the targets
+	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-10s %s\n", $$1, $$2}'
+
+$(PY):
+	@test -n "$(PYTHON)" || { echo "error: no python3 found; install Python 3.11" >&2; exit 1; }
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' || \
+		{ echo "error: $(PYTHON) is older than Python 3.11" >&2; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+
+# Rewritten only when TORCH_SPEC changes, so the stamp below re-runs only then.
+$(SPEC_FILE): FORCE | $(PY)
+	@[ "$$(cat $@ 2>/dev/null)" = "$(TORCH_SPEC)" ] || echo "$(TORCH_SPEC)" > $@
+
+$(STAMP): pyproject.toml $(SPEC_FILE) | $(PY)
+	$(PIP) install "$(TORCH_SPEC)"
+	$(PIP) install -e '.[dev]'
+	@touch $@
+
+setup: $(STAMP) ## create .venv and install dpocc (idempotent; fast when nothing changed)
+
+test: setup ## run the default test suite (not the slow tests)
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+test-all: setup ## run every test, slow ones included
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+lint: setup ## ruff check and ruff format --check
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: setup ## apply ruff's fixes and formatting
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
+
+demo: setup ## the main job on the embedded synthetic data
+	$(PY) benchmarks/bench_metrics.py
+
+bench: setup ## run every benchmark script
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean: ## remove the virtual environment and caches
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+
+FORCE:
