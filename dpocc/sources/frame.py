@@ -21,6 +21,7 @@ __all__ = [
     "beam_inclinations_rows",
     "column_azimuths",
     "euler_to_rotation",
+    "points_to_range_image",
     "range_image_to_points",
 ]
 
@@ -252,3 +253,80 @@ def range_image_to_points(
     if return_pixels:
         return pts, np.stack([rows, cols], axis=1).astype(np.int64)
     return pts
+
+
+def points_to_range_image(
+    points: np.ndarray,
+    calibration: LidarCalibration,
+    beams: int,
+    columns: int,
+    pixel_pose: np.ndarray | None = None,
+    world_from_vehicle: np.ndarray | None = None,
+    *,
+    iterations: int = 3,
+) -> np.ndarray:
+    """Project vehicle-frame points into a range image: the inverse of
+    :func:`range_image_to_points` (SPEC section 8 geometry).
+
+    Each point goes to the column whose azimuth is nearest and the row whose inclination is
+    nearest; when several points land in one pixel the nearest wins. With ``pixel_pose`` the
+    point is first moved to the vehicle pose of its column's firing time (found by fixed-point
+    iteration, since the column depends on that pose).
+
+    Args:
+        points: ``(N, 3)`` or ``(N, 4)`` x, y, z (m, frame's vehicle frame) [, intensity].
+        calibration: the LiDAR's calibration.
+        beams, columns: range-image size.
+        pixel_pose: optional ``(beams, columns, 6)`` per-pixel vehicle -> world pose (only
+            the first row's poses are used: all beams of a column fire together).
+        world_from_vehicle: ``(4, 4)`` frame pose, needed with ``pixel_pose``.
+        iterations: fixed-point iterations for the column of each point.
+
+    Returns:
+        ``(beams, columns, 4)`` float32: range (m, -1 where no point), intensity (0 when the
+        points have none), elongation 0, no-label-zone 0.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"points must be (N, 3) or (N, 4), got shape {pts.shape}")
+    e = calibration.extrinsic
+    e_inv = np.linalg.inv(e)
+    xyz = pts[:, :3]
+    yaw_e = np.arctan2(e[1, 0], e[0, 0])
+
+    def column_of(q_sensor):
+        az = np.arctan2(q_sensor[:, 1], q_sensor[:, 0])
+        c = columns - 0.5 - columns * (((az + yaw_e) / np.pi) + 1.0) / 2.0
+        return np.round(c).astype(np.int64) % columns
+
+    q = xyz @ e_inv[:3, :3].T + e_inv[:3, 3]
+    cols = column_of(q)
+    if pixel_pose is not None:
+        if world_from_vehicle is None:
+            raise ValueError("pixel_pose needs world_from_vehicle")
+        pose = np.asarray(pixel_pose, dtype=np.float64)
+        if pose.shape != (beams, columns, 6):
+            raise ValueError(f"pixel_pose must be ({beams}, {columns}, 6), got {pose.shape}")
+        col_pose = pose[0]
+        rot = euler_to_rotation(col_pose[:, 0], col_pose[:, 1], col_pose[:, 2])
+        wfv = np.asarray(world_from_vehicle, dtype=np.float64)
+        world = xyz @ wfv[:3, :3].T + wfv[:3, 3]
+        for _ in range(max(1, iterations)):
+            r = rot[cols]
+            local = np.einsum("nji,nj->ni", r, world - col_pose[cols, 3:6])
+            q = local @ e_inv[:3, :3].T + e_inv[:3, 3]
+            cols = column_of(q)
+    rng = np.linalg.norm(q, axis=1)
+    inc = np.arcsin(np.clip(q[:, 2] / np.maximum(rng, 1e-12), -1.0, 1.0))
+    row_inc = beam_inclinations_rows(calibration, beams)  # descending
+    asc = row_inc[::-1]
+    k = np.clip(np.searchsorted(asc, inc), 1, beams - 1)
+    k = np.where(np.abs(asc[k - 1] - inc) <= np.abs(asc[k] - inc), k - 1, k)
+    rows = beams - 1 - k
+    out = np.zeros((beams, columns, 4), dtype=np.float32)
+    out[..., 0] = -1.0
+    order = np.argsort(-rng)  # far first, so nearer points overwrite
+    out[rows[order], cols[order], 0] = rng[order]
+    if pts.shape[1] > 3:
+        out[rows[order], cols[order], 1] = pts[order, 3]
+    return out

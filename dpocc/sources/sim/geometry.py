@@ -1,0 +1,121 @@
+"""Small planar geometry helpers: sampled paths, Bezier turns, oriented rectangles.
+
+All coordinates are metres in the world frame (x east, y north, z up), headings radians
+counter-clockwise from +x.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "bezier_turn",
+    "path_curvature",
+    "rect_corners",
+    "rects_overlap",
+    "resample",
+    "straight",
+    "wrap_angle",
+]
+
+KAPPA = 0.5523
+"""Cubic Bezier control-arm ratio that approximates a quarter circle."""
+
+
+def wrap_angle(a):
+    """Wrap angles to ``[-pi, pi)``."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def straight(p0, p1, ds: float) -> np.ndarray:
+    """``(n, 2)`` points from ``p0`` to ``p1`` (both included) at most ``ds`` apart."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    n = max(2, int(np.ceil(np.linalg.norm(p1 - p0) / ds)) + 1)
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return p0 + t * (p1 - p0)
+
+
+def bezier_turn(p0, h0: float, p3, h3: float, ds: float) -> np.ndarray:
+    """A smooth turn from pose (``p0``, ``h0``) to pose (``p3``, ``h3``), ``(n, 2)`` points.
+
+    The two headings' lines meet at a corner C; the cubic Bezier has control points
+    ``p0 + KAPPA |C - p0| t0`` and ``p3 - KAPPA |p3 - C| t3`` (an elliptical quarter arc for a
+    right angle). It is tangent to both headings, so paths stay C1 continuous.
+    """
+    p0, p3 = np.asarray(p0, float), np.asarray(p3, float)
+    t0 = np.array([np.cos(h0), np.sin(h0)])
+    t3 = np.array([np.cos(h3), np.sin(h3)])
+    m = np.array([t0, t3]).T
+    lam, mu = np.linalg.solve(m, p3 - p0)
+    c1 = p0 + KAPPA * lam * t0
+    c2 = p3 - KAPPA * mu * t3
+    approx = lam + mu
+    n = max(8, int(np.ceil(approx / ds * 1.5)) + 1)
+    t = np.linspace(0.0, 1.0, 4 * n)[:, None]
+    pts = ((1 - t) ** 3) * p0 + 3 * ((1 - t) ** 2) * t * c1 + 3 * (1 - t) * t**2 * c2 + t**3 * p3
+    return resample(pts, ds)
+
+
+def resample(pts: np.ndarray, ds: float) -> np.ndarray:
+    """Resample a polyline ``(n, 2)`` to (nearly) uniform spacing <= ``ds``, keeping the ends."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(2, int(np.ceil(s[-1] / ds)) + 1)
+    si = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(si, s, pts[:, 0]), np.interp(si, s, pts[:, 1])], axis=1)
+
+
+def path_curvature(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arc length ``s``, unwrapped heading and absolute curvature ``|kappa|`` (1/m) per point."""
+    d = np.diff(pts, axis=0)
+    seg = np.linalg.norm(d, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    hseg = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    # vertex headings: mean of the adjacent segment headings (ends: the segment's)
+    h = np.empty(len(pts))
+    h[0], h[-1] = hseg[0], hseg[-1]
+    h[1:-1] = 0.5 * (hseg[:-1] + hseg[1:])
+    k = np.zeros(len(pts))
+    if len(pts) > 2:
+        dh = np.abs(np.diff(hseg))
+        arm = 0.5 * (seg[:-1] + seg[1:])
+        k[1:-1] = dh / np.maximum(arm, 1e-9)
+        k[0], k[-1] = k[1], k[-2]
+    return s, h, k
+
+
+def rect_corners(cx, cy, heading, length, width) -> np.ndarray:
+    """``(..., 4, 2)`` corners of oriented rectangles (counter-clockwise)."""
+    cx, cy, heading = np.asarray(cx, float), np.asarray(cy, float), np.asarray(heading, float)
+    hl, hw = np.asarray(length, float) / 2, np.asarray(width, float) / 2
+    c, s = np.cos(heading), np.sin(heading)
+    lx = np.stack([hl, -hl, -hl, hl], axis=-1)
+    ly = np.stack([hw, hw, -hw, -hw], axis=-1)
+    x = cx[..., None] + c[..., None] * lx - s[..., None] * ly
+    y = cy[..., None] + s[..., None] * lx + c[..., None] * ly
+    return np.stack([x, y], axis=-1)
+
+
+def rects_overlap(a: np.ndarray, b: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Separating-axis test for pairs of convex quadrilaterals.
+
+    Args:
+        a, b: ``(n, 4, 2)`` corners.
+        margin: the rectangles must be at least this far apart (along some axis) to count as
+            not overlapping.
+
+    Returns:
+        ``(n,)`` bool, True where the pair overlaps.
+    """
+    overlap = np.ones(len(a), dtype=bool)
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=1) - poly
+        normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)
+        normals /= np.linalg.norm(normals, axis=-1, keepdims=True) + 1e-12
+        for k in range(4):
+            n = normals[:, k][:, None, :]
+            pa = np.sum(a * n, axis=-1)
+            pb = np.sum(b * n, axis=-1)
+            sep = (pa.min(1) - margin >= pb.max(1)) | (pb.min(1) - margin >= pa.max(1))
+            overlap &= ~sep
+    return overlap

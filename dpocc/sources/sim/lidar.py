@@ -1,0 +1,521 @@
+"""A spinning 64-beam LiDAR (Waymo TOP-like) cast against analytic ground and primitives.
+
+Geometry follows :func:`dpocc.sources.frame.range_image_to_points` exactly (SPEC section 8):
+row 0 is the highest beam, column ``c`` looks at sensor azimuth
+``((W - c - 0.5) / W * 2 - 1) * pi - atan2(E[1, 0], E[0, 0])``, and a pixel's ray starts at
+the sensor origin of the vehicle pose of that column's firing time.
+
+Timing convention: the sensor spins once per 0.1 s frame, clockwise seen from above (column
+order = firing order); column ``c`` fires at ``t_frame + ((c + 0.5) / W - 0.5) * 0.1`` s, so
+the column looking straight ahead fires at the frame timestamp, which is also the time of the
+frame's ``world_from_vehicle`` pose.
+
+Casting is vectorised over rays; the only Python loop is over primitives, each tested only
+against the contiguous block of columns and rows it can subtend (slab test for oriented
+boxes, quadratics for cylinders and ellipsoids). A per-pixel nearest-hit buffer makes the
+nearest surface win, so occlusion and shadows are exact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dpocc.sources.frame import (
+    LidarCalibration,
+    beam_inclinations_rows,
+    column_azimuths,
+    euler_to_rotation,
+)
+from dpocc.sources.sim.config import LidarConfig, coerce
+from dpocc.sources.sim.primitives import (
+    BOX,
+    CYLINDER,
+    REFLECTIVITY,
+    Primitives,
+    mat,
+)
+from dpocc.sources.sim.world import Ground
+
+__all__ = ["FRAME_PERIOD_S", "HIT_GROUND", "HIT_NONE", "HIT_OBJECT", "LidarModel", "Scan"]
+
+FRAME_PERIOD_S = 0.1
+HIT_NONE, HIT_GROUND, HIT_OBJECT = 0, 1, 2
+_ASPHALT, _CONCRETE = mat("asphalt"), mat("concrete")
+_BLOCK = 32  # columns per block of the ground-occlusion table
+
+
+@dataclass
+class Scan:
+    """Result of one spin.
+
+    Attributes:
+        range_image: ``(beams, columns, 4)`` float32 range (m, -1 = no return), intensity,
+            elongation, no-label-zone (always 0).
+        pixel_pose: ``(beams, columns, 6)`` float32 vehicle -> world pose per pixel (roll,
+            pitch, yaw rad; x, y, z m).
+        hit_kind: ``(beams, columns)`` int8: 0 no return, 1 ground, 2 primitive.
+        hit_obj: ``(beams, columns)`` int32 labelled-object index of the return, -1 otherwise.
+        true_range: ``(beams, columns)`` float32 noise-free range of the nearest surface (inf
+            where the ray hits nothing), before dropout and the range limit.
+    """
+
+    range_image: np.ndarray
+    pixel_pose: np.ndarray
+    hit_kind: np.ndarray
+    hit_obj: np.ndarray
+    true_range: np.ndarray
+
+
+def pose_matrix(roll, pitch, yaw, x, y, z) -> np.ndarray:
+    """``(4, 4)`` vehicle -> world transform from Euler angles (``Rz Ry Rx``) and position."""
+    m = np.eye(4)
+    m[:3, :3] = euler_to_rotation(np.float64(roll), np.float64(pitch), np.float64(yaw))
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+class LidarModel:
+    """The sensor: calibration, beam directions, and :meth:`scan`."""
+
+    def __init__(self, cfg: LidarConfig | dict | None = None):
+        self.cfg = coerce(LidarConfig, cfg, "lidar")
+        c = self.cfg
+        yaw = math.radians(c.mount_yaw_deg)
+        e = np.eye(4)
+        e[:3, :3] = euler_to_rotation(np.float64(0.0), np.float64(0.0), np.float64(yaw))
+        e[:3, 3] = c.mount_xyz
+        inc = np.radians(np.linspace(c.inclination_min_deg, c.inclination_max_deg, c.beams))
+        self.calibration = LidarCalibration(e, inc)
+        self.beams, self.columns = c.beams, c.columns
+        self.row_inc = beam_inclinations_rows(self.calibration, c.beams)  # descending
+        az = column_azimuths(e, c.columns)
+        u = np.stack(
+            [
+                np.cos(az)[None, :] * np.cos(self.row_inc)[:, None],
+                np.sin(az)[None, :] * np.cos(self.row_inc)[:, None],
+                np.broadcast_to(np.sin(self.row_inc)[:, None], (c.beams, c.columns)),
+            ],
+            axis=-1,
+        )
+        self.dir_vehicle = u @ e[:3, :3].T  # (B, W, 3) unit rays in the vehicle frame
+        self._dir32 = tuple(
+            np.ascontiguousarray(self.dir_vehicle[..., k], dtype=np.float32) for k in range(3)
+        )
+        w = c.columns
+        self.col_offset_s = (
+            ((np.arange(w) + 0.5) / w - 0.5) * FRAME_PERIOD_S if c.rolling_shutter else np.zeros(w)
+        )
+        # vehicle-frame azimuth of each column's rays
+        self.col_az_vehicle = ((w - np.arange(w) - 0.5) / w * 2.0 - 1.0) * np.pi
+
+    # ---------------------------------------------------------------- helpers
+    def column_of(self, psi: np.ndarray, dyaw: np.ndarray | None = None) -> np.ndarray:
+        """Continuous column coordinate of vehicle-frame azimuth ``psi`` (frame-time yaw).
+
+        ``dyaw`` is ``(W,)`` yaw of each column's pose minus the frame yaw (rolling shutter);
+        the result can leave ``[0, W)`` and is meant to be taken modulo ``W``.
+        """
+        w = self.columns
+        c = w / 2.0 - 0.5 - w * np.asarray(psi) / (2 * np.pi)
+        if dyaw is not None:
+            ci = np.clip(np.round(c).astype(np.int64) % w, 0, w - 1)
+            c = c - w * dyaw[ci] / (2 * np.pi)
+        return c
+
+    # ---------------------------------------------------------------- main entry
+    def scan(
+        self,
+        prims: Primitives,
+        ground: Ground,
+        col_pose: np.ndarray,
+        frame_pose: np.ndarray,
+        rng: np.random.Generator,
+    ) -> Scan:
+        """Cast one spin.
+
+        Args:
+            prims: primitives in the world frame.
+            ground: the world ground.
+            col_pose: ``(W, 6)`` vehicle -> world pose at each column's firing time (roll,
+                pitch, yaw, x, y, z); with ``rolling_shutter=False`` pass the frame pose
+                repeated.
+            frame_pose: ``(4, 4)`` the frame's ``world_from_vehicle``.
+            rng: noise, dropout and porosity draws.
+        """
+        cfg = self.cfg
+        nb, w = self.beams, self.columns
+        col_pose = np.asarray(col_pose, dtype=np.float64)
+        if col_pose.shape != (w, 6):
+            raise ValueError(f"col_pose must be ({w}, 6), got {col_pose.shape}")
+        shift = np.asarray(frame_pose, dtype=np.float64)[:2, 3].copy()
+        rot = euler_to_rotation(col_pose[:, 0], col_pose[:, 1], col_pose[:, 2])  # (W, 3, 3)
+        trans = col_pose[:, 3:6].copy()
+        trans[:, :2] -= shift
+        sensor = self.calibration.extrinsic[:3, 3]
+        origin = np.einsum("wij,j->wi", rot, sensor) + trans  # (W, 3) shifted world
+        vx, vy, vz = self._dir32
+        r32 = rot.astype(np.float32)
+        dx, dy, dz = (
+            r32[None, :, i, 0] * vx + r32[None, :, i, 1] * vy + r32[None, :, i, 2] * vz
+            for i in range(3)
+        )
+        ox, oy, oz = (origin[:, k].astype(np.float32) for k in range(3))
+        g = ground.shifted(shift, center=shift, radius=cfg.max_range_m + 10.0)
+
+        t, surf_mat = self._cast_ground(g, ox, oy, oz, dx, dy, dz)
+        kind = np.where(np.isfinite(t), HIT_GROUND, HIT_NONE).astype(np.int8)
+        obj = np.full((nb, w), -1, dtype=np.int32)
+        material = surf_mat
+
+        frame_yaw = math.atan2(frame_pose[1, 0], frame_pose[0, 0])
+        dyaw = (col_pose[:, 2] - frame_yaw + np.pi) % (2 * np.pi) - np.pi
+        tilt = float(np.max(np.abs(col_pose[:, :2]))) + math.radians(1.0)
+        if len(prims):
+            self._cast_primitives(
+                prims,
+                shift,
+                t,
+                kind,
+                obj,
+                material,
+                ox,
+                oy,
+                oz,
+                dx,
+                dy,
+                dz,
+                frame_yaw,
+                dyaw,
+                tilt,
+                rng,
+            )
+
+        true_range = t.astype(np.float32)
+        valid = np.isfinite(t) & (t <= cfg.max_range_m)
+        r = t.astype(np.float32)
+        if cfg.range_noise_m > 0:
+            r = r + rng.normal(0.0, cfg.range_noise_m, size=r.shape).astype(np.float32)
+        p_drop = (
+            cfg.dropout_prob
+            + cfg.far_dropout_prob * np.clip(np.where(valid, r, 0) / cfg.max_range_m, 0, 1) ** 4
+        )
+        valid &= rng.random(r.shape) >= p_drop
+        valid &= r > 0
+        refl = REFLECTIVITY[material]
+        intensity = refl * (0.85 + 0.3 * rng.random(r.shape, dtype=np.float32))
+        elong = 0.02 + 0.08 * rng.random(r.shape, dtype=np.float32)
+        ri = np.zeros((nb, w, 4), dtype=np.float32)
+        ri[..., 0] = np.where(valid, r, -1.0)
+        ri[..., 1] = np.where(valid, intensity, 0.0)
+        ri[..., 2] = np.where(valid, elong, 0.0)
+        kind = np.where(valid, kind, HIT_NONE).astype(np.int8)
+        obj = np.where(valid, obj, -1).astype(np.int32)
+        pp = np.empty((nb, w, 6), dtype=np.float32)
+        pp[:] = col_pose[None, :, :].astype(np.float32)
+        return Scan(ri, pp, kind, obj, true_range)
+
+    # ---------------------------------------------------------------- ground
+    def _cast_ground(self, g: Ground, ox, oy, oz, dx, dy, dz):
+        """Nearest ground hit per ray (carriageway, sidewalk top or curb face)."""
+        a, b = g.slope
+        tmax = self.cfg.max_range_m + 5.0
+        raised_h = g.curb_height if (g.streets is not None and g.curb_height > 0) else 0.0
+
+        # carriageway: the plane part exactly, then Newton steps on the undulation
+        c0 = np.float32(a * g.offset[0] + b * g.offset[1])
+        a32, b32 = np.float32(a), np.float32(b)
+        den = dz - a32 * dx - b32 * dy
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_road = (c0 + a32 * ox + b32 * oy - oz) / den
+        ok = (den < -1e-6) & (t_road > 0) & (t_road < tmax)
+        t_road = np.where(ok, t_road, np.float32(tmax))
+        fp = den
+        if g.waves:
+            for _ in range(2):
+                px, py = ox + t_road * dx, oy + t_road * dy
+                f = oz + t_road * dz - g.height(px, py)
+                gx, gy = g.gradient(px, py)
+                fp = dz - gx * dx - gy * dy
+                t_road = t_road - f / np.minimum(fp, np.float32(-1e-6))
+        ok &= (t_road > 0) & (fp < -1e-6)
+        surf = np.full(dx.shape, _ASPHALT, dtype=np.int16)
+        if raised_h == 0.0:
+            return np.where(ok, t_road, np.inf).astype(np.float32), surf
+        # sidewalk level: one Newton step from the carriageway solution (exact for planes)
+        t_top = t_road + np.float32(raised_h) / np.minimum(fp, np.float32(-1e-6))
+        top_ok = ok & (t_top > 0)
+        t_top = np.where(top_ok, t_top, np.inf).astype(np.float32)
+        t_road = np.where(ok, t_road, np.inf).astype(np.float32)
+
+        def raised(tt):
+            fin = np.isfinite(tt)
+            px = ox + np.where(fin, tt, 0) * dx
+            py = oy + np.where(fin, tt, 0) * dy
+            return ~g.is_road(px, py)
+
+        top_raised = raised(t_top) & np.isfinite(t_top)
+        road_raised = raised(t_road) & np.isfinite(t_road)
+        t = np.where(top_raised, t_top, np.where(~road_raised, t_road, np.nan))
+        face = np.isnan(t)  # entered a raised area between the two planes: the curb face
+        if np.any(face):
+            lo = np.where(np.isfinite(t_top), t_top, 0.0)[face]
+            hi = t_road[face]
+            hi = np.where(np.isfinite(hi), hi, lo + 1.0)
+            oxf = np.broadcast_to(ox, dx.shape)[face]
+            oyf = np.broadcast_to(oy, dx.shape)[face]
+            dxf, dyf = dx[face], dy[face]
+            for _ in range(10):
+                mid = 0.5 * (lo + hi)
+                r = ~g.is_road(oxf + mid * dxf, oyf + mid * dyf)
+                hi = np.where(r, mid, hi)
+                lo = np.where(r, lo, mid)
+            t[face] = hi
+        t = np.where(np.isnan(t), np.inf, t).astype(np.float32)
+        surf = np.where(top_raised | face, _CONCRETE, _ASPHALT).astype(np.int16)
+        return t, surf
+
+    # ---------------------------------------------------------------- primitives
+    def _cast_primitives(
+        self,
+        prims,
+        shift,
+        t,
+        kind,
+        obj,
+        material,
+        ox,
+        oy,
+        oz,
+        dx,
+        dy,
+        dz,
+        frame_yaw,
+        dyaw,
+        tilt,
+        rng,
+    ):
+        cfg = self.cfg
+        nb, w = self.beams, self.columns
+        mid = w // 2
+        cx = prims.cx - shift[0]
+        cy = prims.cy - shift[1]
+        rb = prims.bound_radius
+        # distance from the sensor at mid-spin; cull beyond range
+        dist = np.hypot(cx - ox[mid], cy - oy[mid])
+        keep = dist - rb < cfg.max_range_m + 0.5
+        idx = np.nonzero(keep)[0]
+        if len(idx) == 0:
+            return
+        # iterate the centre column once with the origin at that column's firing time
+        psi = np.arctan2(cy[idx] - oy[mid], cx[idx] - ox[mid]) - frame_yaw
+        psi = (psi + np.pi) % (2 * np.pi) - np.pi
+        cmid = np.round(self.column_of(psi, dyaw)).astype(np.int64) % w
+        pox, poy, poz = ox[cmid].astype(np.float64), oy[cmid].astype(np.float64), oz[cmid]
+        pcx, pcy = cx[idx], cy[idx]
+        d = np.hypot(pcx - pox, pcy - poy)
+        psi_c = np.arctan2(pcy - poy, pcx - pox) - frame_yaw
+        psi_c = (psi_c + np.pi) % (2 * np.pi) - np.pi
+        rbi = rb[idx]
+        is_box = prims.kind[idx] == BOX
+        # angular half span: boxes from their corners, round things from their radius
+        half = np.where(d > rbi, np.arcsin(np.clip(rbi / np.maximum(d, 1e-9), 0, 1)), np.pi)
+        if np.any(is_box):
+            bi = np.nonzero(is_box)[0]
+            j = idx[bi]
+            c_, s_ = np.cos(prims.yaw[j]), np.sin(prims.yaw[j])
+            hx, hy = prims.hx[j], prims.hy[j]
+            lx = np.stack([hx, -hx, -hx, hx], 1)
+            ly = np.stack([hy, hy, -hy, -hy], 1)
+            qx = (pcx[bi])[:, None] + c_[:, None] * lx - s_[:, None] * ly - pox[bi][:, None]
+            qy = (pcy[bi])[:, None] + s_[:, None] * lx + c_[:, None] * ly - poy[bi][:, None]
+            rel = np.arctan2(qy, qx) - frame_yaw - psi_c[bi][:, None]
+            rel = (rel + np.pi) % (2 * np.pi) - np.pi
+            span_lo, span_hi = rel.min(1), rel.max(1)
+            # sensor inside the footprint (in the box frame) -> all columns
+            lpx = c_ * (pox[bi] - pcx[bi]) + s_ * (poy[bi] - pcy[bi])
+            lpy = -s_ * (pox[bi] - pcx[bi]) + c_ * (poy[bi] - pcy[bi])
+            inside = (np.abs(lpx) < hx + 0.3) & (np.abs(lpy) < hy + 0.3)
+            lo_b = np.where(inside, -np.pi, span_lo)
+            hi_b = np.where(inside, np.pi, span_hi)
+            half_lo = -half.copy()
+            half_hi = half.copy()
+            half_lo[bi] = lo_b
+            half_hi[bi] = hi_b
+        else:
+            half_lo, half_hi = -half, half
+        # ego translation during the spin shifts near objects' azimuths: pad columns
+        travel = float(np.hypot(ox[-1] - ox[0], oy[-1] - oy[0]))
+        d_near = np.maximum(d - rbi, 0.05)
+        pad = 2 + np.ceil(travel / d_near * w / (2 * np.pi)).astype(np.int64)
+        c_a = self.column_of(psi_c + half_hi, dyaw)  # larger azimuth -> smaller column
+        c_b = self.column_of(psi_c + half_lo, dyaw)
+        col_lo = np.floor(c_a).astype(np.int64) - pad
+        col_hi = np.ceil(c_b).astype(np.int64) + pad + 1  # exclusive
+        full = (col_hi - col_lo >= w) | (half_hi - half_lo >= 2 * np.pi - 1e-6)
+        # rows from the elevation bounds
+        z0 = prims.z0[idx]
+        z1 = prims.z1[idx]
+        d_far = d + rbi
+        el_hi = np.where(z1 > poz, np.arctan2(z1 - poz, d_near), np.arctan2(z1 - poz, d_far))
+        el_lo = np.where(z0 < poz, np.arctan2(z0 - poz, d_near), np.arctan2(z0 - poz, d_far))
+        inc_asc = self.row_inc[::-1]
+        step = float(np.max(np.abs(np.diff(inc_asc)))) if nb > 1 else 0.0
+        # rows are descending in inclination: row r = nb - 1 - ascending index
+        a_lo = np.searchsorted(inc_asc, el_lo - tilt - step, side="left")
+        a_hi = np.searchsorted(inc_asc, el_hi + tilt + step, side="right")  # exclusive
+        row_lo = nb - a_hi
+        row_hi = nb - a_lo  # exclusive
+        # ground occlusion: rows whose ground hits are all nearer than the object are hidden
+        nblk = (w + _BLOCK - 1) // _BLOCK
+        tpad = np.full((nb, nblk * _BLOCK), np.inf, dtype=np.float32)
+        tpad[:, :w] = t
+        blk_max = tpad.reshape(nb, nblk, _BLOCK).max(axis=2)
+        order = np.argsort(d_near)
+        mats = prims.material[idx]
+        objs = prims.obj[idx]
+        hitp = prims.hit_prob[idx]
+        kinds = prims.kind[idx]
+        yaws = prims.yaw[idx]
+        hxs, hys = prims.hx[idx], prims.hy[idx]
+        for n in order:
+            r0, r1 = int(row_lo[n]), int(row_hi[n])
+            if r1 <= r0:
+                continue
+            if full[n]:
+                ranges = [(0, w)]
+            else:
+                a0, a1 = int(col_lo[n]), int(col_hi[n])
+                s0 = a0 % w
+                e0 = s0 + (a1 - a0)
+                ranges = [(s0, e0)] if e0 <= w else [(s0, w), (0, e0 - w)]
+            for c0, c1 in ranges:
+                b0, b1 = c0 // _BLOCK, (c1 - 1) // _BLOCK + 1
+                rows_vis = np.nonzero(blk_max[r0:r1, b0:b1].max(axis=1) > d_near[n])[0]
+                if len(rows_vis) == 0:
+                    continue
+                rr0, rr1 = r0 + int(rows_vis[0]), r0 + int(rows_vis[-1]) + 1
+                self._hit_one(
+                    kinds[n],
+                    pcx[n],
+                    pcy[n],
+                    yaws[n],
+                    hxs[n],
+                    hys[n],
+                    z0[n],
+                    z1[n],
+                    rr0,
+                    rr1,
+                    c0,
+                    c1,
+                    ox,
+                    oy,
+                    oz,
+                    dx,
+                    dy,
+                    dz,
+                    t,
+                    kind,
+                    obj,
+                    material,
+                    int(objs[n]),
+                    int(mats[n]),
+                    float(hitp[n]),
+                    rng,
+                )
+
+    @staticmethod
+    def _hit_one(
+        k,
+        cx,
+        cy,
+        yaw,
+        hx,
+        hy,
+        z0,
+        z1,
+        r0,
+        r1,
+        c0,
+        c1,
+        ox,
+        oy,
+        oz,
+        dx,
+        dy,
+        dz,
+        t,
+        kind,
+        obj,
+        material,
+        o,
+        m,
+        p,
+        rng,
+    ):
+        sx = dx[r0:r1, c0:c1]
+        sy = dy[r0:r1, c0:c1]
+        sz = dz[r0:r1, c0:c1]
+        rox = ox[c0:c1] - np.float32(cx)
+        roy = oy[c0:c1] - np.float32(cy)
+        roz = oz[c0:c1]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if k == BOX:
+                c, s = np.float32(math.cos(yaw)), np.float32(math.sin(yaw))
+                lox = c * rox + s * roy
+                loy = c * roy - s * rox
+                ldx = c * sx + s * sy
+                ldy = c * sy - s * sx
+                inv = 1.0 / ldx
+                t1 = (-np.float32(hx) - lox) * inv
+                t2 = (np.float32(hx) - lox) * inv
+                tn = np.minimum(t1, t2)
+                tf = np.maximum(t1, t2)
+                inv = 1.0 / ldy
+                t1 = (-np.float32(hy) - loy) * inv
+                t2 = (np.float32(hy) - loy) * inv
+                tn = np.maximum(tn, np.minimum(t1, t2))
+                tf = np.minimum(tf, np.maximum(t1, t2))
+                inv = 1.0 / sz
+                t1 = (np.float32(z0) - roz) * inv
+                t2 = (np.float32(z1) - roz) * inv
+                tn = np.maximum(tn, np.minimum(t1, t2))
+                tf = np.minimum(tf, np.maximum(t1, t2))
+                hit = (tn <= tf) & (tn > 0)
+            elif k == CYLINDER:
+                a = sx * sx + sy * sy
+                b = 2.0 * (rox * sx + roy * sy)
+                cc = rox * rox + roy * roy - np.float32(hx * hx)
+                disc = b * b - 4.0 * a * cc
+                sq = np.sqrt(np.maximum(disc, 0))
+                tn = (-b - sq) / (2.0 * a)
+                tf = (-b + sq) / (2.0 * a)
+                inv = 1.0 / sz
+                t1 = (np.float32(z0) - roz) * inv
+                t2 = (np.float32(z1) - roz) * inv
+                tn = np.maximum(tn, np.minimum(t1, t2))
+                tf = np.minimum(tf, np.maximum(t1, t2))
+                hit = (disc >= 0) & (tn <= tf) & (tn > 0)
+            else:  # ellipsoid
+                cz = np.float32(0.5 * (z0 + z1))
+                kz = np.float32(hx / max(0.5 * (z1 - z0), 1e-6))
+                qz = (roz - cz) * kz
+                dzk = sz * kz
+                a = sx * sx + sy * sy + dzk * dzk
+                b = 2.0 * (rox * sx + roy * sy + qz * dzk)
+                cc = rox * rox + roy * roy + qz * qz - np.float32(hx * hx)
+                disc = b * b - 4.0 * a * cc
+                tn = (-b - np.sqrt(np.maximum(disc, 0))) / (2.0 * a)
+                hit = (disc >= 0) & (tn > 0)
+        cur = t[r0:r1, c0:c1]
+        better = hit & (tn < cur)
+        if p < 1.0:
+            better &= rng.random(better.shape, dtype=np.float32) < p
+        if not better.any():
+            return
+        np.copyto(cur, tn, where=better)
+        np.copyto(kind[r0:r1, c0:c1], HIT_OBJECT, where=better)
+        np.copyto(obj[r0:r1, c0:c1], o, where=better)
+        np.copyto(material[r0:r1, c0:c1], m, where=better)

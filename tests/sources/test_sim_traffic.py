@@ -1,0 +1,142 @@
+"""Kinematics of the simulated agents: bounds respected, nobody overlaps, things stop and go."""
+
+import numpy as np
+import pytest
+
+from dpocc.sources.sim.config import AgentsConfig, SceneConfig, coerce
+from dpocc.sources.sim.geometry import rect_corners, rects_overlap
+from dpocc.sources.sim.scenery import build_scenery
+from dpocc.sources.sim.traffic import DT, simulate_traffic
+from dpocc.sources.sim.world import build_city
+
+FRAMES = 80
+
+
+def run(seed: int, frames: int = FRAMES, **agents):
+    scene = coerce(SceneConfig, None, "scene")
+    cfg = coerce(AgentsConfig, agents or None, "agents")
+    entropy = (seed, 12345)
+    city = build_city(scene, entropy, 700.0)
+    trs, ego, warm = simulate_traffic(city, cfg, entropy, frames)
+    return city, cfg, trs, ego, warm
+
+
+@pytest.fixture(scope="module", params=[0, 1])
+def sim(request):
+    return run(request.param)
+
+
+def bounds(cfg, cls):
+    c = {"vehicle": cfg.vehicle, "cyclist": cfg.cyclist, "pedestrian": cfg.pedestrian}
+    if cls == "ego":
+        e = cfg.ego
+        return cfg.vehicle.max_speed, e.max_accel, e.max_decel, cfg.vehicle.max_yaw_rate
+    k = c[cls]
+    return k.max_speed, k.max_accel, k.max_decel, k.max_yaw_rate
+
+
+def test_speed_acceleration_yaw_rate_within_bounds(sim):
+    _, cfg, trs, ego, _ = sim
+    moving = 0
+    for tr in [*trs, ego]:
+        if tr.agent.route is None:
+            assert np.all(tr.v == 0)
+            continue
+        vmax, amax, bmax, wmax = bounds(cfg, tr.agent.cls)
+        assert np.all(tr.v >= 0) and np.all(tr.v <= vmax + 1e-9)
+        a = np.diff(tr.v) / DT
+        assert np.all(a <= amax + 1e-6), (tr.agent.cls, a.max())
+        assert np.all(a >= -bmax - 1e-6), (tr.agent.cls, a.min())
+        # yaw rate from the headings of the recorded poses (10 Hz)
+        _, _, _, h = tr.pose_at(tr.steps.astype(float))
+        w = np.abs(np.diff(np.unwrap(h))) / DT
+        assert np.all(w <= wmax * 1.05 + 1e-6), (tr.agent.cls, w.max())
+        # positions advance by the speed integrated over the step
+        _, x, y, _ = tr.pose_at(tr.steps.astype(float))
+        chord = np.hypot(np.diff(x), np.diff(y))
+        arc = 0.5 * (tr.v[:-1] + tr.v[1:]) * DT
+        assert np.all(chord <= arc + 1e-6)
+        moving += int(np.any(tr.v > 1.0))
+    assert moving > 10
+
+
+def _rects_at(trs, step):
+    out = []
+    for tr in trs:
+        present, x, y, h = tr.pose_at(float(step))
+        if bool(present):
+            out.append((float(x), float(y), float(h), *tr.agent.size[:2]))
+    return np.array(out)
+
+
+def test_agents_never_overlap(sim):
+    city, _cfg, trs, ego, warm = sim
+    allt = [*trs, ego]
+    # parked cars of the scenery are obstacles too
+    _, ex, ey, _ = ego.pose_at(np.arange(warm, warm + FRAMES, 10).astype(float))
+    scen = build_scenery(city, np.stack([ex, ey], 1), (0, 1), 80.0, {"downtown": 1.0}, (0.9, 0.9))
+    parked = np.array(
+        [
+            (o.center[0], o.center[1], o.heading, o.size[0], o.size[1])
+            for o in scen.objects
+            if o.track_id.startswith("parked")
+        ]
+    ).reshape(-1, 5)
+    for step in range(warm, warm + FRAMES):
+        r = np.concatenate([_rects_at(allt, step).reshape(-1, 5), parked])
+        d = np.hypot(r[:, None, 0] - r[None, :, 0], r[:, None, 1] - r[None, :, 1])
+        reach = np.hypot(r[:, 3], r[:, 4]) / 2
+        ii, jj = np.nonzero(np.triu(d < reach[:, None] + reach[None, :], 1))
+        if len(ii) == 0:
+            continue
+        c = rect_corners(r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4])
+        hit = rects_overlap(c[ii], c[jj])
+        assert not hit.any(), f"overlap at step {step}: {r[ii[hit]]} {r[jj[hit]]}"
+
+
+def test_starting_stopping_and_waiting_happen(sim):
+    _, _, trs, _ego, _warm = sim
+    starts = stops = waits = 0
+    for tr in trs:
+        if tr.agent.cls != "vehicle":
+            continue
+        v = tr.v
+        fast = v > 2.0
+        still = v < 0.05
+        if np.any(fast) and np.any(still):
+            first_still = np.argmax(still)
+            if np.any(fast[:first_still]):
+                stops += 1
+            if np.any(fast[first_still:]):
+                starts += 1
+        if still.sum() >= 20:
+            waits += 1
+    assert stops >= 1 and starts >= 1 and waits >= 1, (stops, starts, waits)
+
+
+def test_some_vehicles_faster_than_the_ego():
+    _, _, trs, ego, warm = run(3, frames=60)
+    ego_mean = ego.v[warm:].mean()
+    faster = [tr for tr in trs if tr.agent.cls == "vehicle" and tr.v.max() > ego.v.max()]
+    assert faster, ego_mean
+
+
+def test_pedestrians_cross_at_crosswalks():
+    _city, _, trs, _, _ = run(4, frames=150)
+    crossed = 0
+    for tr in trs:
+        ag = tr.agent
+        if ag.cls != "pedestrian" or ag.route is None:
+            continue
+        for ev in ag.route.events:
+            if ev.crossing and tr.s[-1] > ev.chain[1][2]:
+                crossed += 1
+    assert crossed >= 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(5, 13))
+def test_bounds_and_overlaps_more_seeds(seed):
+    s = run(seed, frames=200)
+    test_speed_acceleration_yaw_rate_within_bounds(s)
+    test_agents_never_overlap(s)
