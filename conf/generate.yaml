@@ -1,0 +1,39 @@
+# Dataset generation: python -m dpocc.generate [group=option ...] [key=value ...]
+# Groups: source (where Frames come from), grid (eOGM grid), eogm (pipeline settings).
+defaults:
+  - _self_
+  - source: sim
+  - grid: paper
+  - eogm: paper
+
+# Dataset directory (manifest.json + segments/). conf/data/shards.yaml reads data/sim.
+out_dir: data/${hydra:runtime.choices.source}
+# Regenerate every segment and the manifest; otherwise finished segments are kept and a run
+# with other settings is refused.
+overwrite: false
+# Worker processes across segments (spawned); 0 runs in this process.
+workers: 0
+# rich progress bar on stderr.
+progress: true
+
+# Sequences and splits (SPEC section 4).
+dataset:
+  # 20 consecutive frames (2 s at 10 Hz): 5 inputs + 15 predicted [paper].
+  sequence_length: 20
+  # Splits are by segment [code]; a seeded shuffle, then these fractions.
+  split:
+    seed: 0
+    fractions: {train: 0.7, val: 0.1, test: 0.2}
+  # Training windows lie in runs of >= min_run consecutive frames with a non-empty dynamic mask
+  # and never cross a run [code]; min_run null = sequence_length (20). stride between starts.
+  train: {stride: 1, min_run: null}
+  # Validation windows overlap [code] (the paper uses the first 780, see conf/data/shards.yaml).
+  val: {stride: 1}
+  # Test windows do not overlap [code]: stride null = sequence_length.
+  test: {stride: null}
+
+hydra:
+  run:
+    dir: outputs/generate/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,203 @@
+"""Measurement grids from LiDAR rays (SPEC section 3, step 5; masses from SPEC section 2).
+
+A cell is **occupied** when a non-ground point (below the height limit) falls in it, **free**
+when a ray from the sensor crosses it before the ray's first occupied cell and before the ray's
+end (its return, or the grid border for a beam without a return), and **unknown** otherwise.
+
+Polar formulation
+-----------------
+Rays are grouped into ``n_bins`` equal azimuth bins around the sensor; bin ``b`` is centred on
+``-pi + (b + 0.5) * 2 pi / n_bins``. With ``n_bins`` equal to the range image's column count,
+these centres are exactly the vehicle-frame azimuths of the columns of a Waymo-style range image
+(SPEC section 8), so each bin is one column of beams. For each bin the cells its centre ray
+crosses are found once per grid by exact traversal (every crossing of a grid line, in order,
+with the distance ``r_in`` at which the ray enters each cell). Per frame:
+
+- ``reach[b]`` = the farthest 2-D return distance of the bin's rays (``inf`` for a beam without
+  a return);
+- ``block[b]`` = ``r_in`` of the first occupied cell along the bin's ray;
+- a cell along the ray is free when ``r_in < min(reach[b], block[b])``.
+
+This is the exact traversal of the bin's centre ray, stopped where the farthest of its beams
+stops; a beam's own azimuth differs from its bin centre by at most half a bin. Everything is
+vectorized over rays, bins and cells.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dpocc.eogm.grid import GridSpec
+
+__all__ = ["MeasurementConfig", "RayCaster", "measurement_masses"]
+
+
+@dataclass(frozen=True)
+class MeasurementConfig:
+    """Measurement masses and ray settings.
+
+    Attributes:
+        occupied_mass: m(O) of an occupied cell (0.95 [code], SPEC §2).
+        free_mass: m(F) of a free cell (0.95 [code]).
+        ego_mass: m(O) of the ego footprint cells (1.0 [code], SPEC §1).
+        azimuth_bins: number of azimuth bins; None uses the range image's column count (or
+            2048 for frames given as points).
+        miss_range: 2-D length (metres) of a beam without a return; None: to the grid border.
+    """
+
+    occupied_mass: float = 0.95
+    free_mass: float = 0.95
+    ego_mass: float = 1.0
+    azimuth_bins: int | None = None
+    miss_range: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("occupied_mass", "free_mass", "ego_mass"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"eogm.measurement.{name} must lie in [0, 1], got {v!r}")
+        b = self.azimuth_bins
+        if b is not None and (not isinstance(b, int) or isinstance(b, bool) or b < 8):
+            raise ValueError(f"eogm.measurement.azimuth_bins must be an integer >= 8, got {b!r}")
+        r = self.miss_range
+        if r is not None and (not isinstance(r, int | float) or not r > 0):
+            raise ValueError(f"eogm.measurement.miss_range must be positive or null, got {r!r}")
+
+
+class RayCaster:
+    """Free space along rays from a fixed sensor position (see the module docstring).
+
+    Args:
+        grid: the measurement grid.
+        sensor_xy: ``(2,)`` sensor position (metres, vehicle frame); must lie inside the grid.
+        n_bins: number of azimuth bins.
+    """
+
+    def __init__(self, grid: GridSpec, sensor_xy: np.ndarray, n_bins: int) -> None:
+        self.grid = grid
+        self.n_bins = int(n_bins)
+        sx, sy = (float(v) for v in np.asarray(sensor_xy, dtype=np.float64)[:2])
+        if not grid.contains(sx, sy):
+            raise ValueError(
+                f"the sensor at ({sx:.3f}, {sy:.3f}) m lies outside the grid "
+                f"x [{grid.x_min:.3f}, {grid.x_max:.3f}), y [{grid.y_min:.3f}, {grid.y_max:.3f})"
+            )
+        self.sensor_xy = np.array([sx, sy])
+        self._traverse()
+
+    @property
+    def bin_width(self) -> float:
+        return 2.0 * math.pi / self.n_bins
+
+    def bin_centers(self) -> np.ndarray:
+        """``(n_bins,)`` azimuth of each bin's centre ray, radians."""
+        return -math.pi + (np.arange(self.n_bins) + 0.5) * self.bin_width
+
+    def bin_of(self, azimuth: np.ndarray) -> np.ndarray:
+        """``(N,)`` int64 bin of each azimuth (radians, any range)."""
+        a = np.asarray(azimuth, dtype=np.float64)
+        b = np.floor((a + math.pi) / self.bin_width).astype(np.int64)
+        if b.size and (b.min() < 0 or b.max() >= self.n_bins):
+            b = np.mod(b, self.n_bins)
+        return b
+
+    def _traverse(self) -> None:
+        """Exact traversal of every bin's centre ray, from the sensor to the grid border."""
+        g = self.grid
+        sx, sy = self.sensor_xy
+        theta = self.bin_centers()
+        dx, dy = np.cos(theta), np.sin(theta)
+        xs = g.x_min + np.arange(g.width + 1) * g.resolution
+        ys = g.y_min + np.arange(g.height + 1) * g.resolution
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = (xs[None, :] - sx) / dx[:, None]
+            ty = (ys[None, :] - sy) / dy[:, None]
+            # Distance to the border: the nearest exit through x or y.
+            exit_x = np.where(dx > 0, (g.x_max - sx) / dx, (g.x_min - sx) / dx)
+            exit_y = np.where(dy > 0, (g.y_max - sy) / dy, (g.y_min - sy) / dy)
+        exit_x = np.where(np.abs(dx) < 1e-15, np.inf, exit_x)
+        exit_y = np.where(np.abs(dy) < 1e-15, np.inf, exit_y)
+        t_exit = np.minimum(exit_x, exit_y)
+        t = np.concatenate([np.zeros((self.n_bins, 1)), tx, ty, t_exit[:, None]], axis=1)
+        t = np.where(np.isfinite(t) & (t >= 0) & (t <= t_exit[:, None]), t, np.inf)
+        t.sort(axis=1)
+        t0, t1 = t[:, :-1], t[:, 1:]
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(t1) & (t1 - t0 > 1e-9)
+        b_idx, k_idx = np.nonzero(valid)
+        r_in = t0[b_idx, k_idx]
+        r_out = t1[b_idx, k_idx]
+        mid = 0.5 * (r_in + r_out)
+        row, col, inside = g.cell_of(sx + mid * dx[b_idx], sy + mid * dy[b_idx])
+        keep = inside
+        self.entry_bin = b_idx[keep]
+        self.entry_cell = (row * g.width + col)[keep]
+        self.entry_r_in = r_in[keep]
+        self.entry_r_out = r_out[keep]
+        counts = np.bincount(self.entry_bin, minlength=self.n_bins)
+        if np.any(counts == 0):
+            raise RuntimeError("ray traversal left an azimuth bin without cells")
+        self.bin_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+
+    def free_cells(
+        self, occupied: np.ndarray, ray_azimuth: np.ndarray, ray_reach: np.ndarray
+    ) -> np.ndarray:
+        """Cells crossed by a ray before its first occupied cell and before its end.
+
+        Args:
+            occupied: ``(H, W)`` bool occupied cells.
+            ray_azimuth: ``(N,)`` azimuth of each ray from the sensor, radians (vehicle frame).
+            ray_reach: ``(N,)`` 2-D length of each ray from the sensor, metres (``inf``: to the
+                border).
+
+        Returns:
+            ``(H, W)`` bool free cells (occupied cells are never free).
+        """
+        g = self.grid
+        occ = np.asarray(occupied, dtype=bool).ravel()
+        if occ.size != g.height * g.width:
+            raise ValueError(f"occupied must be {g.shape}, got shape {np.shape(occupied)}")
+        bins = torch.from_numpy(self.bin_of(ray_azimuth))
+        reach_t = torch.from_numpy(np.ascontiguousarray(ray_reach, dtype=np.float64))
+        reach = torch.zeros(self.n_bins, dtype=torch.float64)
+        reach.scatter_reduce_(0, bins, reach_t, "amax")
+        r_occ = np.where(occ[self.entry_cell], self.entry_r_in, np.inf)
+        block = np.minimum.reduceat(r_occ, self.bin_start)
+        limit = np.minimum(reach.numpy(), block)
+        free_e = self.entry_r_in < limit[self.entry_bin]
+        free = np.zeros(occ.size, dtype=bool)
+        free[self.entry_cell[free_e]] = True
+        free &= ~occ
+        return free.reshape(g.shape)
+
+
+def measurement_masses(
+    occupied: np.ndarray,
+    free: np.ndarray,
+    config: MeasurementConfig,
+    ego: np.ndarray | None = None,
+) -> np.ndarray:
+    """Measurement masses of a grid.
+
+    Args:
+        occupied, free: ``(H, W)`` bool cells (occupied wins where both are set).
+        config: the masses.
+        ego: optional ``(H, W)`` bool ego footprint, set to ``m(O) = ego_mass`` over everything.
+
+    Returns:
+        ``(2, H, W)`` float32 masses (channel 0 m(O), channel 1 m(F)); unknown cells are
+        vacuous ``(0, 0)``.
+    """
+    occupied = np.asarray(occupied, dtype=bool)
+    free = np.asarray(free, dtype=bool) & ~occupied
+    m = np.zeros((2, *occupied.shape), dtype=np.float32)
+    m[0][occupied] = config.occupied_mass
+    m[1][free] = config.free_mass
+    if ego is not None:
+        m[0][ego] = config.ego_mass
+        m[1][ego] = 0.0
+    return m

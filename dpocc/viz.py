@@ -1,0 +1,170 @@
+"""Pictures of eOGMs and OGMs in the paper's colours (occupied red, occluded green, free blue).
+
+- :func:`eogm_to_rgb`: RGB = (m(O), m(Θ), m(F)) per cell.
+- :func:`ogm_to_rgb`: an occupancy probability p(O) as the same colours: p = 1 red, p = 0.5
+  green (no information), p = 0 blue, blended linearly in between.
+- :func:`plot_sequence`: a strip of frames with the dynamic mask outlined.
+
+Grids are drawn with the row index (y, left) upwards and the column index (x, forward) to the
+right, so the ego vehicle drives to the right as in the paper's figures.
+
+Command line::
+
+    python -m dpocc.viz DATASET --split val --index 0 --out seq.png [--every 2] [--ogm]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["eogm_to_rgb", "main", "ogm_to_rgb", "plot_sequence"]
+
+
+def _numpy(x: Any) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float32)
+
+
+def eogm_to_rgb(masses: Any) -> np.ndarray:
+    """Colour eOGMs: red = m(O), green = m(Θ) = 1 - m(O) - m(F), blue = m(F).
+
+    Args:
+        masses: ``(..., 2, H, W)`` masses (numpy or torch).
+
+    Returns:
+        ``(..., H, W, 3)`` float32 RGB in [0, 1].
+    """
+    m = _numpy(masses)
+    if m.ndim < 3 or m.shape[-3] != 2:
+        raise ValueError(f"masses must be (..., 2, H, W), got shape {m.shape}")
+    o, f = m[..., 0, :, :], m[..., 1, :, :]
+    rgb = np.stack([o, 1.0 - o - f, f], axis=-1)
+    return np.clip(rgb, 0.0, 1.0)
+
+
+def ogm_to_rgb(p_occupied: Any) -> np.ndarray:
+    """Colour occupancy probabilities: red for 1, green for 0.5, blue for 0.
+
+    ``(red, green, blue) = (max(2p - 1, 0), 1 - |2p - 1|, max(1 - 2p, 0))``: the pignistic
+    p(O) of a grid whose masses were all on O, on Θ or on F gives exactly the colours of
+    :func:`eogm_to_rgb`.
+
+    Args:
+        p_occupied: ``(..., H, W)`` p(O) in [0, 1].
+
+    Returns:
+        ``(..., H, W, 3)`` float32 RGB.
+    """
+    p = np.clip(_numpy(p_occupied), 0.0, 1.0)
+    d = 2.0 * p - 1.0
+    return np.stack([np.maximum(d, 0.0), 1.0 - np.abs(d), np.maximum(-d, 0.0)], axis=-1)
+
+
+def plot_sequence(
+    masses: Any,
+    mask: Any | None = None,
+    *,
+    frames: Sequence[int] | None = None,
+    ogm: bool = False,
+    dt: float = 0.1,
+    title: str | None = None,
+    cell_inches: float = 1.6,
+) -> Any:
+    """A strip of eOGM (or OGM) frames with the dynamic mask outlined in white.
+
+    Args:
+        masses: ``(T, 2, H, W)`` masses.
+        mask: optional ``(T, H, W)`` dynamic masks.
+        frames: indices of the frames to draw (default: all).
+        ogm: draw p(O) (:func:`ogm_to_rgb`) instead of the masses.
+        dt: seconds between frames, for the captions.
+        title: figure title.
+        cell_inches: width of one frame in inches.
+
+    Returns:
+        A matplotlib Figure.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from dpocc.evidential import pignistic
+
+    m = _numpy(masses)
+    if m.ndim != 4 or m.shape[1] != 2:
+        raise ValueError(f"masses must be (T, 2, H, W), got shape {m.shape}")
+    t_len = m.shape[0]
+    idx = list(range(t_len)) if frames is None else [int(i) for i in frames]
+    for i in idx:
+        if not 0 <= i < t_len:
+            raise ValueError(f"frame index {i} is outside the sequence of {t_len} frames")
+    md = None if mask is None else _numpy(mask)
+    if md is not None and md.shape != (t_len, *m.shape[2:]):
+        raise ValueError(f"mask must be {(t_len, *m.shape[2:])}, got shape {md.shape}")
+    rgb = ogm_to_rgb(pignistic(m)) if ogm else eogm_to_rgb(m)
+    n = len(idx)
+    fig, axes = plt.subplots(1, n, figsize=(cell_inches * n, cell_inches * 1.25), squeeze=False)
+    for ax, i in zip(axes[0], idx, strict=True):
+        ax.imshow(rgb[i], origin="lower", interpolation="nearest")
+        if md is not None and md[i].any():
+            ax.contour(md[i], levels=[0.5], colors="white", linewidths=0.8, origin="lower")
+        ax.set_title(f"t={i * dt:.1f}s", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m dpocc.viz``: draw one window of a dataset."""
+    from dpocc.shards import ShardDataset, ShardError
+
+    ap = argparse.ArgumentParser(
+        prog="python -m dpocc.viz",
+        description="Draw one eOGM window of a dataset written by dpocc.generate.",
+    )
+    ap.add_argument("dataset", type=Path, help="dataset directory (holds manifest.json)")
+    ap.add_argument("--split", default="val", choices=["train", "val", "test"])
+    ap.add_argument("--index", type=int, default=0, help="window index within the split")
+    ap.add_argument("--out", type=Path, default=Path("seq.png"), help="output image (.png)")
+    ap.add_argument("--every", type=int, default=1, help="draw every N-th frame")
+    ap.add_argument("--ogm", action="store_true", help="draw p(O) instead of the masses")
+    ap.add_argument("--dpi", type=int, default=120)
+    args = ap.parse_args(argv)
+    if args.every < 1:
+        ap.error(f"--every must be >= 1, got {args.every}")
+    try:
+        ds = ShardDataset(args.dataset, split=args.split)
+        if not 0 <= args.index < len(ds):
+            ap.error(f"--index {args.index} is outside the {args.split} split ({len(ds)} windows)")
+        item = ds[args.index]
+    except ShardError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    t_len = item["masses"].shape[0]
+    fig = plot_sequence(
+        item["masses"],
+        item["mask"],
+        frames=range(0, t_len, args.every),
+        ogm=args.ogm,
+        title=f"{item['segment']} frames {item['start']}-{item['start'] + t_len - 1} "
+        f"({args.split} #{args.index})",
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=args.dpi)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

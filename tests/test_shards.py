@@ -1,0 +1,292 @@
+"""Shard format: atomic segments, manifest, windows, memory-mapped reader and its errors."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from dpocc.shards import (
+    MANIFEST_NAME,
+    ShardDataset,
+    ShardError,
+    assign_splits,
+    build_manifest,
+    eval_windows,
+    load_manifest,
+    train_windows,
+    verify_dataset,
+    write_manifest,
+    write_segment,
+)
+
+H, W = 6, 5
+DATASET = {
+    "sequence_length": 4,
+    "split": {"seed": 0, "fractions": {"train": 0.5, "val": 0.25, "test": 0.25}},
+    "train": {"stride": 1, "min_run": None},
+    "val": {"stride": 2},
+    "test": {"stride": None},
+}
+
+
+def segment_arrays(seed, frames, dynamic_frames):
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(0, 1, (frames, H, W))
+    f = rng.uniform(0, 1, (frames, H, W)) * (1 - o)
+    masses = np.stack([o, f], 1).astype(np.float16)
+    mask = np.zeros((frames, H, W), np.uint8)
+    for t in dynamic_frames:
+        mask[t, t % H, 1] = 1
+    return masses, mask
+
+
+def make_dataset(root, n=4, frames=12):
+    records = []
+    arrays = {}
+    for i in range(n):
+        name = f"seg/{i}"  # a name that needs sanitizing
+        dyn = range(frames) if i % 2 == 0 else [0, 1, 2, 5, 6, 7, 8, 9]
+        masses, mask = segment_arrays(i, frames, dyn)
+        arrays[name] = (masses, mask)
+        records.append(
+            write_segment(
+                root,
+                name,
+                masses,
+                mask,
+                timestamps=list(range(frames)),
+                segment_hash="h",
+                settings={"x": 1},
+                stats={"frames": frames},
+            )
+        )
+    man = build_manifest(
+        records,
+        settings={"x": 1},
+        segment_hash="h",
+        grid={"height": H, "width": W, "resolution": 0.5},
+        dataset=DATASET,
+    )
+    write_manifest(root, man)
+    return man, arrays
+
+
+def test_windows_by_hand():
+    # Runs of dynamic frames: [0, 3) (too short for 4), [5, 10) (length 5), [11, 16).
+    cells = [1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 0, 2, 2, 2, 2, 2]
+    assert train_windows(cells, length=4, stride=1, min_run=4) == [5, 6, 11, 12]
+    assert train_windows(cells, length=4, stride=2, min_run=4) == [5, 11]
+    assert train_windows(cells, length=4, stride=1, min_run=6) == []
+    assert train_windows([1] * 20, length=20, stride=1, min_run=20) == [0]
+    assert eval_windows(20, 4, 4) == [0, 4, 8, 12, 16]
+    assert eval_windows(199, 20, 20) == list(range(0, 180, 20))  # 9 windows, as in SPEC §4
+    assert eval_windows(10, 4, 1) == list(range(7))
+    assert eval_windows(3, 4, 1) == []
+
+
+def test_assign_splits():
+    names = [f"s{i:02d}" for i in range(20)]
+    fr = {"train": 0.7, "val": 0.1, "test": 0.2}
+    a = assign_splits(names, fr, seed=3)
+    assert [len(a[k]) for k in ("train", "val", "test")] == [14, 2, 4]
+    assert sorted(a["train"] + a["val"] + a["test"]) == names
+    rev = assign_splits(list(reversed(names)), fr, seed=3)  # membership ignores source order
+    assert all(set(rev[k]) == set(a[k]) for k in a)
+    assert a == assign_splits(names, fr, seed=3)
+    assert a != assign_splits(names, fr, seed=4)
+    assert all(a[k] == sorted(a[k]) for k in a)  # source order kept within a split
+    small = assign_splits(["a", "b", "c"], fr, seed=0)
+    assert [len(small[k]) for k in ("train", "val", "test")] == [1, 1, 1]
+    with pytest.raises(ShardError, match="sum to 1"):
+        assign_splits(names, {"train": 0.5, "val": 0.1, "test": 0.1}, 0)
+    with pytest.raises(ShardError, match="exactly the keys"):
+        assign_splits(names, {"train": 1.0}, 0)
+
+
+def test_roundtrip(tmp_path):
+    man, arrays = make_dataset(tmp_path)
+    loaded = load_manifest(tmp_path)
+    assert loaded == json.loads(json.dumps(man))
+    assert loaded["grid"] == {"height": H, "width": W, "resolution": 0.5}
+    assert loaded["sequence_length"] == 4
+    assert sum(loaded["counts"].values()) > 0
+    for split in ("train", "val", "test"):
+        ds = ShardDataset(tmp_path, split=split)
+        assert len(ds) == loaded["counts"][split]
+        for i in range(len(ds)):
+            item = ds[i]
+            masses, mask = arrays[item["segment"]]
+            s = item["start"]
+            assert item["masses"].dtype == torch.float32 and item["masses"].shape == (4, 2, H, W)
+            assert item["mask"].dtype == torch.float32 and item["mask"].shape == (4, H, W)
+            np.testing.assert_array_equal(item["masses"].numpy(), masses[s : s + 4])
+            np.testing.assert_array_equal(item["mask"].numpy(), mask[s : s + 4])
+            if split == "train":
+                assert item["mask"].flatten(1).sum(1).min() > 0
+    # Train windows of the odd segments stay inside the run [5, 10).
+    ds = ShardDataset(tmp_path, split="train")
+    for seg, start in ds.windows:
+        if seg in ("seg/1", "seg/3"):
+            assert 5 <= start <= 6
+    # Test windows do not overlap, validation windows use stride 2.
+    assert [s for _, s in ShardDataset(tmp_path, "test").windows][:3] == [0, 4, 8]
+    assert [s for _, s in ShardDataset(tmp_path, "val").windows][:5] == [0, 2, 4, 6, 8]
+    # Picklable for DataLoader workers (the memory maps are not carried along).
+    ds = ShardDataset(tmp_path, split="val")
+    ds[0]
+    clone = pickle.loads(pickle.dumps(ds))
+    np.testing.assert_array_equal(clone[0]["masses"], ds[0]["masses"])
+    assert isinstance(
+        np.load(tmp_path / man["segments"]["seg/0"]["dir"] / "masses.npy", mmap_mode="r"), np.memmap
+    )
+
+
+def test_no_manifest_or_no_directory(tmp_path):
+    with pytest.raises(ShardError, match=str(tmp_path)):
+        ShardDataset(tmp_path, split="train")
+    with pytest.raises(ShardError, match="no such dataset directory"):
+        load_manifest(tmp_path / "missing")
+    (tmp_path / MANIFEST_NAME).write_text("{not json")
+    with pytest.raises(ShardError, match="unreadable manifest"):
+        load_manifest(tmp_path)
+
+
+def _first(man, split):
+    return man["splits"][split]["windows"][0][0]
+
+
+def test_corrupted_and_truncated_shards(tmp_path):
+    man, _ = make_dataset(tmp_path)
+    seg_dir = tmp_path / man["segments"]["seg/0"]["dir"]
+    # Flip one byte in the data of seg/0's masses.
+    path = seg_dir / "masses.npy"
+    data = bytearray(path.read_bytes())
+    data[-7] ^= 0xFF
+    path.write_bytes(bytes(data))
+    # Truncate seg/1's mask.
+    path1 = tmp_path / man["segments"]["seg/1"]["dir"] / "mask.npy"
+    path1.write_bytes(path1.read_bytes()[:-10])
+    problems = verify_dataset(tmp_path)
+    assert set(problems) == {"seg/0", "seg/1"}
+    assert "corrupted" in problems["seg/0"] and str(path) in problems["seg/0"]
+    assert "truncated" in problems["seg/1"] and str(path1) in problems["seg/1"]
+    for split in ("train", "val", "test"):
+        ds = ShardDataset(tmp_path, split)
+        for i, (seg, _) in enumerate(ds.windows):
+            if seg == "seg/0":
+                with pytest.raises(ShardError, match=r"masses\.npy: corrupted"):
+                    ds[i]
+            elif seg == "seg/1":
+                with pytest.raises(ShardError, match=r"mask\.npy: truncated"):
+                    ds[i]
+            else:  # the other segments stay readable
+                assert ds[i]["masses"].shape == (4, 2, H, W)
+    # skip_invalid leaves the broken segments out.
+    all_windows = sum(load_manifest(tmp_path)["counts"].values())
+    kept = 0
+    for split in ("train", "val", "test"):
+        ds = ShardDataset(tmp_path, split, skip_invalid=True)
+        assert not {s for s, _ in ds.windows} & {"seg/0", "seg/1"}
+        kept += len(ds)
+        for i in range(len(ds)):
+            ds[i]
+    assert 0 < kept < all_windows
+
+
+def test_bad_header_and_mismatching_manifest(tmp_path):
+    man, _ = make_dataset(tmp_path)
+    path = tmp_path / man["segments"]["seg/2"]["dir"] / "masses.npy"
+    raw = bytearray(path.read_bytes())
+    raw[:6] = b"XXXXXX"  # same size, broken header
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ShardError, match=r"masses\.npy: not a readable \.npy"):
+        ShardDataset(tmp_path, "train", verify="size")._open("seg/2")
+    # A manifest whose recorded shape does not match the file.
+    m = json.loads((tmp_path / MANIFEST_NAME).read_text())
+    m["segments"]["seg/3"]["files"]["mask"]["shape"] = [12, H, W + 1]
+    (tmp_path / MANIFEST_NAME).write_text(json.dumps(m))
+    with pytest.raises(ShardError, match=r"mask\.npy: holds uint8 \[12, 6, 5\]"):
+        ShardDataset(tmp_path, "train", verify="size")._open("seg/3")
+    # Expected settings.
+    with pytest.raises(ShardError, match="sequence_length is 4, expected 20"):
+        ShardDataset(tmp_path, "val", expect={"sequence_length": 20})
+    assert len(ShardDataset(tmp_path, "val", expect={"grid.height": H})) > 0
+    # A window that does not fit its segment.
+    m["splits"]["test"]["windows"].append(["seg/0", 11])
+    (tmp_path / MANIFEST_NAME).write_text(json.dumps(m))
+    with pytest.raises(ShardError, match=r"test window .* does not fit"):
+        load_manifest(tmp_path)
+    m["splits"]["test"]["windows"][-1] = ["nope", 0]
+    m["format_version"] = 99
+    (tmp_path / MANIFEST_NAME).write_text(json.dumps(m))
+    with pytest.raises(ShardError, match="format_version 99 is not supported"):
+        load_manifest(tmp_path)
+
+
+def test_manifest_without_segments(tmp_path):
+    man = build_manifest(
+        [],
+        settings={},
+        segment_hash="h",
+        grid={"height": H, "width": W, "resolution": 0.5},
+        dataset=DATASET,
+    )
+    write_manifest(tmp_path, man)
+    with pytest.raises(ShardError, match=rf"{tmp_path}: the manifest lists no segments"):
+        ShardDataset(tmp_path, "train")
+
+
+def test_write_segment_is_atomic_and_validates(tmp_path):
+    masses, mask = segment_arrays(0, 3, [0])
+    with pytest.raises(ShardError, match="float16"):
+        write_segment(
+            tmp_path, "a", masses.astype(np.float32), mask, timestamps=[0, 1, 2], segment_hash="h"
+        )
+    with pytest.raises(ShardError, match="3 timestamps for 2 frames"):
+        write_segment(tmp_path, "a", masses[:2], mask[:2], timestamps=[0, 1, 2], segment_hash="h")
+    rec = write_segment(tmp_path, "a", masses, mask, timestamps=[0, 1, 2], segment_hash="h")
+    again = write_segment(tmp_path, "a", masses, mask, timestamps=[0, 1, 2], segment_hash="h")
+    assert rec == again
+    # Nothing but the finished segment directory is left behind.
+    assert sorted(p.name for p in (tmp_path / "segments").iterdir()) == ["a"]
+    assert sorted(p.name for p in (tmp_path / "segments" / "a").iterdir()) == [
+        "mask.npy",
+        "masses.npy",
+        "segment.json",
+    ]
+
+
+def test_stale_temporaries_of_dead_writers_are_removed(tmp_path):
+    import subprocess
+    import sys
+
+    from dpocc.shards import remove_stale_temporaries
+
+    seg = tmp_path / "segments"
+    seg.mkdir()
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    dead_pid = int(dead.stdout)
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (seg / f".tmp-{dead_pid}-abcd1234-a").mkdir()
+        (seg / f".tmp-{alive.pid}-abcd1234-b").mkdir()
+        (tmp_path / f".tmp-{dead_pid}-abcd1234-manifest.json").write_text("{}")
+        (seg / "c").mkdir()
+        removed = remove_stale_temporaries(tmp_path)
+        assert sorted(p.name for p in removed) == [
+            f".tmp-{dead_pid}-abcd1234-a",
+            f".tmp-{dead_pid}-abcd1234-manifest.json",
+        ]
+        assert sorted(p.name for p in seg.iterdir()) == [f".tmp-{alive.pid}-abcd1234-b", "c"]
+    finally:
+        alive.kill()
+        alive.wait()
