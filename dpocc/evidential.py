@@ -9,11 +9,15 @@ result is returned as a numpy array of the input's dtype.
 
 Total conflict
 --------------
-Dempster's rule divides by ``1 - K``. When ``1 - K`` falls below ``eps`` the denominator is
-clamped to ``eps``. Because each numerator is bounded by ``1 - K``, the result stays a valid
-mass; at exact total conflict (``K = 1``, e.g. a certain "occupied" against a certain "free")
-both numerators are 0, so the result is vacuous (all mass on Θ): complete disagreement is
-reported as complete ignorance, never as NaN.
+Dempster's rule divides by ``1 - K``. :func:`combine` computes that normalizer as the sum of
+the non-conflicting products, ``num_O + num_F + a_Θ b_Θ``, which equals ``1 - K`` exactly but,
+unlike ``1 - K``, involves no cancellation; near total conflict in float32, ``1 - K`` loses
+most of its digits and the normalized masses could leave the simplex (m(O) + m(F) up to 1.03
+was observed). When the normalizer falls below ``eps`` it is clamped to ``eps``. Because each
+numerator is bounded by the normalizer, the result stays a valid mass; at exact total conflict
+(``K = 1``, e.g. a certain "occupied" against a certain "free") both numerators are 0, so the
+result is vacuous (all mass on Θ): complete disagreement is reported as complete ignorance,
+never as NaN.
 """
 
 from __future__ import annotations
@@ -137,7 +141,9 @@ def combine(
     num_f = a_f * b_f + a_f * b_t + a_t * b_f
     out = torch.stack([num_o, num_f], dim=-3)
     if normalize:
-        out = out / (1.0 - k).clamp_min(eps).unsqueeze(-3)
+        # Equal to 1 - K, computed without cancellation (module docstring, "Total conflict").
+        norm = num_o + num_f + a_t * b_t
+        out = out / norm.clamp_min(eps).unsqueeze(-3)
     return (out, k) if return_conflict else out
 
 
@@ -147,7 +153,11 @@ def renormalize(
 ) -> torch.Tensor:
     """Divide unnormalized combined masses by ``1 - K``.
 
-    ``renormalize(combine(a, b, normalize=False), conflict(a, b))`` equals ``combine(a, b)``.
+    ``renormalize(combine(a, b, normalize=False), conflict(a, b))`` equals ``combine(a, b)``
+    up to rounding. The denominator is ``max(1 - K, m(O) + m(F))``: in exact arithmetic
+    ``1 - K >= m(O) + m(F)`` for the numerators, so this changes nothing there, but when
+    ``1 - K`` has lost digits to cancellation (near total conflict) it keeps the result inside
+    the simplex.
 
     Args:
         unnormalized: numerators ``(..., 2, H, W)`` from ``combine(..., normalize=False)``.
@@ -155,7 +165,9 @@ def renormalize(
         eps: smallest denominator, as in :func:`combine`.
     """
     _check_channels(unnormalized, "unnormalized")
-    return unnormalized / (1.0 - k).clamp_min(eps).unsqueeze(-3)
+    total = unnormalized[..., 0, :, :] + unnormalized[..., 1, :, :]
+    denom = torch.maximum(1.0 - k, total).clamp_min(eps)
+    return unnormalized / denom.unsqueeze(-3)
 
 
 @_numpy_in_numpy_out
