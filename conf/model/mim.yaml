@@ -1,0 +1,14 @@
+# MIM baseline (Wang et al. 2019) reduced to 3 layers (paper section IV-B; SPEC section 5: 6.8M
+# parameters in the paper's table): one ST-LSTM layer, then 2 MIM blocks, 32 channels, 3x3 filters,
+# full resolution: 6,938,914 parameters on a 128 x 128 grid (+2.0%); the per-pixel peephole weights
+# of MIM-N and MIM-S (12 * 32 * 128 * 128) are most of them.
+_target_: dpocc.models.MIM
+height: 128                       # SPEC section 1: grid cells; must match the data grid
+width: 128
+n_layers: 3
+hidden_channels: 32
+kernel_size: 3
+channels_last: true               # execution only: NHWC convolutions, same function
+# Execution only: recompute each step in the backward pass; keeps the batch-4 CPU peak well under
+# 12 GB (a public port needs 22 GB, SPEC section 5; docs/models.md, "Memory").
+checkpoint: true

@@ -1,0 +1,11 @@
+# PredRNN++ baseline (Wang et al. 2018) reduced to 3 layers (paper section IV-B; SPEC section 5:
+# 1.8M parameters in the paper's table). 3 Causal LSTM layers of 32 channels, 5x5 filters, full
+# resolution, GHU between layers 1 and 2: 1,778,594 parameters (-1.2%).
+_target_: dpocc.models.PredRNNpp
+n_layers: 3                       # paper: baselines reduced to 3 layers
+hidden_channels: 32               # SPEC section 5
+kernel_size: 5                    # SPEC section 5
+channels_last: true               # execution only: NHWC convolutions, same function
+# Execution only: recompute each step in the backward pass. At batch 4 x 20 x 128 x 128 the stored
+# activations of a full-resolution PredRNN++ exceed 10 GB (docs/models.md, "Memory").
+checkpoint: true

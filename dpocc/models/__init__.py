@@ -1,0 +1,32 @@
+"""Forecasting networks: PredNet, the double prong, PredRNN++ and MIM (SPEC section 5).
+
+All are plain ``torch.nn`` modules sharing the :class:`Forecaster` interface::
+
+    prediction = model(masses, mask, extrap_start=None)   # masses (B, T, 2, H, W)
+    prediction.masses                                      # (B, T, 2, H, W)
+
+Output index ``t`` is the estimate of frame ``t`` from frames ``< t``. See ``docs/models.md``.
+"""
+
+from dpocc.models.base import (
+    Forecaster,
+    Prediction,
+    compute_dtype,
+    valid_masses,
+)
+from dpocc.models.double_prong import DoubleProng
+from dpocc.models.mim import MIM
+from dpocc.models.prednet import PredNet, hard_sigmoid
+from dpocc.models.predrnnpp import PredRNNpp
+
+__all__ = [
+    "MIM",
+    "DoubleProng",
+    "Forecaster",
+    "PredNet",
+    "PredRNNpp",
+    "Prediction",
+    "compute_dtype",
+    "hard_sigmoid",
+    "valid_masses",
+]
