@@ -1,0 +1,37 @@
+# Training entry point: python -m dpocc.train [group=option ...] [key=value ...]
+# Groups: data, model, stage, loss, trainer, logger, callbacks, experiment, debug.
+defaults:
+  - _self_
+  - data: shards
+  - model: double_prong
+  - stage: one_step
+  - loss: paper
+  - trainer: cpu
+  - logger: tensorboard
+  - callbacks: default
+  - experiment: null
+  - debug: null
+
+seed: 0
+# Where this run writes config.yaml, checkpoints/, tb/ and metrics.json. Under Hydra it is the
+# job's output directory (hydra.run.dir / hydra.sweep.subdir below).
+run_dir: ${hydra:runtime.output_dir}
+# Stage 2 starts from a stage-1 checkpoint: network weights only.
+init_from: null
+# Resume an interrupted run (optimizer, epoch, step): a checkpoint path, or "last".
+ckpt_path: null
+# Evaluate the best checkpoint on the test split after training.
+test_after_fit: true
+# Log a predicted-vs-true OGM figure of a fixed validation window every N epochs (0: never).
+figure_every_n_epochs: 5
+
+hydra:
+  run:
+    dir: runs/${hydra:runtime.choices.model}/${stage.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        exclude_keys: [init_from, ckpt_path, data.root, run_dir, hydra.run.dir, experiment]

@@ -1,0 +1,293 @@
+"""One LightningModule for every network in ``conf/model/`` (SPEC section 6).
+
+Stages:
+
+- ``one_step`` (``extrap_start=None``): teacher forcing; every frame ``t >= 1`` is predicted from
+  the true frames ``< t`` (0.1 s ahead).
+- ``recursive`` (``extrap_start=5`` for the paper): frames ``0..4`` are inputs, frames ``5..T-1``
+  are predicted recursively from the network's own predictions.
+
+The loss is :func:`dpocc.losses.forecast_loss`. For the double prong the fusion is unnormalized in
+training ("for training stability", SPEC section 2) and renormalized by ``1 - K`` for validation
+and test. Validation and test metrics (:mod:`dpocc.metrics`) run on pignistic p(O) grids of the
+predicted frames, per horizon step.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import lightning as L
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+
+from dpocc import evidential
+from dpocc.losses import forecast_loss
+from dpocc.metrics import DynamicCellMSE, DynamicMSE, ImageSimilarity, OccupancyMSE
+
+__all__ = ["METRIC_NAMES", "OccupancyForecaster"]
+
+METRIC_NAMES = ("mse", "dynamic_mse", "dynamic_cell_mse", "is")
+
+
+def _metric_set(horizon: int) -> nn.ModuleDict:
+    return nn.ModuleDict(
+        {
+            "mse": OccupancyMSE(horizon),
+            "dynamic_mse": DynamicMSE(horizon),
+            "dynamic_cell_mse": DynamicCellMSE(horizon),
+            "is": ImageSimilarity(horizon),
+        }
+    )
+
+
+def _to_float(x: Any) -> float:
+    return float(x.item()) if isinstance(x, torch.Tensor) else float(x)
+
+
+class OccupancyForecaster(L.LightningModule):
+    """Train and evaluate any :class:`dpocc.models.Forecaster` network.
+
+    Args:
+        net: the network's config (a mapping with ``_target_``, instantiated here so a checkpoint
+            alone rebuilds the module) or an ``nn.Module``.
+        sequence_length: frames per window ``T`` (20 in the paper, SPEC section 4).
+        extrap_start: first frame predicted recursively (5 in stage 2), or None for teacher forcing.
+        alpha: weight of the full-eOGM loss term (10 in the paper, SPEC section 6).
+        masked_weight: optional masked-loss weight for networks without a dynamic output.
+        lr: Adam learning rate (SPEC section 6: 1e-4 stage 1, 1e-5 stage 2 in the authors' code).
+        weight_decay: Adam weight decay.
+        train_fusion_normalized: normalize the double prong's fusion in training (paper: False).
+        eval_fusion_normalized: normalize it for validation and test (paper: True).
+        figure_every_n_epochs: log a predicted-vs-true figure of a fixed validation window every N
+            epochs (0: never).
+    """
+
+    def __init__(
+        self,
+        net: Mapping[str, Any] | DictConfig | nn.Module,
+        sequence_length: int = 20,
+        extrap_start: int | None = None,
+        alpha: float = 10.0,
+        masked_weight: float = 0.0,
+        lr: float = 1e-4,
+        weight_decay: float = 0.0,
+        train_fusion_normalized: bool = False,
+        eval_fusion_normalized: bool = True,
+        figure_every_n_epochs: int = 5,
+    ) -> None:
+        super().__init__()
+        if isinstance(net, nn.Module):
+            self.save_hyperparameters(ignore=["net"])
+            self.net = net
+        else:
+            if isinstance(net, DictConfig):
+                net = OmegaConf.to_container(net, resolve=True)
+            self.save_hyperparameters()
+            self.net = instantiate(net)
+        if alpha < 0:
+            raise ValueError(f"loss.alpha must be >= 0, got {alpha}")
+        if extrap_start is not None and not 1 <= extrap_start < sequence_length:
+            raise ValueError(
+                f"stage.extrap_start must satisfy 1 <= extrap_start < sequence_length "
+                f"({sequence_length}), got {extrap_start}"
+            )
+        self.sequence_length = int(sequence_length)
+        self.extrap_start = extrap_start
+        self.first_target = 1 if extrap_start is None else int(extrap_start)
+        self.horizon = self.sequence_length - self.first_target
+        self.alpha = float(alpha)
+        self.masked_weight = float(masked_weight)
+        self.lr = float(lr)
+        self.weight_decay = float(weight_decay)
+        self.train_fusion_normalized = bool(train_fusion_normalized)
+        self.eval_fusion_normalized = bool(eval_fusion_normalized)
+        self.figure_every_n_epochs = int(figure_every_n_epochs)
+        self._takes_normalize = "normalize" in inspect.signature(self.net.forward).parameters
+        self.val_metrics = _metric_set(self.horizon)
+        self.test_metrics = _metric_set(self.horizon)
+        self.results: dict[str, dict[str, Any]] = {}
+        self._figure_batch: dict[str, torch.Tensor] | None = None
+
+    def configure_evaluation(self, extrap_start: int | None) -> None:
+        """Switch the predicted frames (e.g. a stage-1 network evaluated recursively from 5 inputs)
+        and rebuild the metrics for the new horizon."""
+        if extrap_start is not None and not 1 <= extrap_start < self.sequence_length:
+            raise ValueError(
+                f"extrap_start must satisfy 1 <= extrap_start < {self.sequence_length}, "
+                f"got {extrap_start}"
+            )
+        self.extrap_start = extrap_start
+        self.first_target = 1 if extrap_start is None else int(extrap_start)
+        self.horizon = self.sequence_length - self.first_target
+        device = self.device
+        self.val_metrics = _metric_set(self.horizon).to(device)
+        self.test_metrics = _metric_set(self.horizon).to(device)
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self, masses: torch.Tensor, mask: torch.Tensor, *, normalize: bool | None = None
+    ) -> Any:
+        """Run the network on windows ``masses (B, T, 2, H, W)``, ``mask (B, T, H, W)``."""
+        kwargs: dict[str, Any] = {"extrap_start": self.extrap_start}
+        if self._takes_normalize and normalize is not None:
+            kwargs["normalize"] = normalize
+        needs_mask = getattr(self.net, "needs_mask", False)
+        return self.net(masses, mask if needs_mask else None, **kwargs)
+
+    def _check_batch(self, batch: Mapping[str, torch.Tensor]) -> None:
+        t = batch["masses"].shape[1]
+        if t != self.sequence_length:
+            raise ValueError(
+                f"batch windows have {t} frames but stage.sequence_length is "
+                f"{self.sequence_length}; regenerate the data or change the stage config"
+            )
+
+    def _loss(self, batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, Any]]:
+        self._check_batch(batch)
+        pred = self(batch["masses"], batch["mask"], normalize=self.train_fusion_normalized)
+        s = slice(self.first_target, None)
+        dyn = pred.dynamic[:, s] if pred.dynamic is not None else None
+        terms = forecast_loss(
+            batch["masses"][:, s],
+            batch["mask"][:, s],
+            pred.masses[:, s],
+            dyn,
+            alpha=self.alpha,
+            masked_weight=self.masked_weight,
+        )
+        logs = {"loss": terms.total, "loss_full": terms.full}
+        if terms.dynamic is not None:
+            logs["loss_dynamic"] = terms.dynamic
+        if terms.masked is not None:
+            logs["loss_masked"] = terms.masked
+        return terms.total, logs
+
+    def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        loss, logs = self._loss(batch)
+        bs = batch["masses"].shape[0]
+        for k, v in logs.items():
+            self.log(
+                f"train/{k}", v, prog_bar=k == "loss", on_step=True, on_epoch=True, batch_size=bs
+            )
+        return loss
+
+    def predict_masses(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Evaluation-mode predicted masses ``(B, horizon, 2, H, W)`` of the predicted frames.
+
+        The double prong's fusion is renormalized here when ``eval_fusion_normalized`` is set.
+        """
+        pred = self(batch["masses"], batch["mask"], normalize=False)
+        masses = pred.masses
+        if pred.conflict is not None and self.eval_fusion_normalized:
+            masses = evidential.renormalize(masses, pred.conflict)
+        return masses[:, self.first_target :].float().clamp(0.0, 1.0)
+
+    def _evaluate(self, batch: Mapping[str, torch.Tensor], metrics: nn.ModuleDict) -> torch.Tensor:
+        self._check_batch(batch)
+        pred = self.predict_masses(batch)
+        target = batch["masses"][:, self.first_target :].float()
+        mask = batch["mask"][:, self.first_target :].float()
+        p_true = evidential.pignistic(target).clamp(0.0, 1.0)
+        p_pred = evidential.pignistic(pred).clamp(0.0, 1.0)
+        metrics["mse"].update(p_true, p_pred)
+        metrics["dynamic_mse"].update(p_true, p_pred, mask)
+        metrics["dynamic_cell_mse"].update(p_true, p_pred, mask)
+        metrics["is"].update(p_true, p_pred)
+        return pred
+
+    def validation_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
+        loss, _ = self._loss(batch)
+        self.log("val/loss", loss, on_epoch=True, sync_dist=True, batch_size=len(batch["masses"]))
+        pred = self._evaluate(batch, self.val_metrics)
+        if batch_idx == 0 and self._figure_batch is None:
+            self._figure_batch = {
+                "masses": batch["masses"][:1].detach().cpu(),
+                "mask": batch["mask"][:1].detach().cpu(),
+            }
+        if batch_idx == 0:
+            self._figure_pred = pred[:1].detach().cpu()
+
+    def test_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
+        self._evaluate(batch, self.test_metrics)
+
+    def _log_metrics(self, prefix: str, metrics: nn.ModuleDict) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name in METRIC_NAMES:
+            res = metrics[name].compute()
+            metrics[name].reset()
+            mean, se = _to_float(res["mean"]), _to_float(res["se"])
+            per_step = [float(v) for v in res["per_step"].tolist()]
+            per_step_se = [float(v) for v in res["per_step_se"].tolist()]
+            self.log(f"{prefix}/{name}", mean, prog_bar=name in ("mse", "is"))
+            self.log(f"{prefix}/{name}_se", se)
+            for k, v in enumerate(per_step):
+                if math.isfinite(v):
+                    self.log(f"{prefix}/{name}/step_{k + 1:02d}", v)
+            out[name] = {
+                "mean": mean,
+                "se": se,
+                "per_step": per_step,
+                "per_step_se": per_step_se,
+                "count": [int(c) for c in res["count"].tolist()],
+            }
+        return out
+
+    def on_validation_epoch_end(self) -> None:
+        res = self._log_metrics("val", self.val_metrics)
+        if self.trainer.sanity_checking:
+            return
+        self.results["val"] = res
+        self.results["val"]["epoch"] = int(self.current_epoch)
+        for name in METRIC_NAMES:
+            self.log(f"hp/val_{name}", res[name]["mean"])
+        every = self.figure_every_n_epochs
+        if every > 0 and self.current_epoch % every == 0:
+            self._log_figure()
+
+    def on_test_epoch_end(self) -> None:
+        res = self._log_metrics("test", self.test_metrics)
+        self.results["test"] = res
+        for name in METRIC_NAMES:
+            self.log(f"hp/test_{name}", res[name]["mean"])
+
+    def _log_figure(self) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        from dpocc.report import figure3
+
+        writer = getattr(self.logger, "experiment", None)
+        if self._figure_batch is None or not isinstance(writer, SummaryWriter):
+            return
+        true = self._figure_batch["masses"][0, self.first_target :]
+        fig = figure3(
+            self._figure_batch["masses"][0, : self.first_target],
+            true,
+            {type(self.net).__name__: self._figure_pred[0]},
+        )
+        writer.add_figure("val/prediction", fig, global_step=self.global_step, close=True)
+
+    # ---------------------------------------------------------------- optimizer
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+
+    def on_fit_start(self) -> None:
+        log_hp = getattr(self.logger, "log_hyperparams", None)
+        if log_hp is not None and hasattr(self.logger, "experiment"):
+            placeholders = {f"hp/val_{n}": float("nan") for n in METRIC_NAMES}
+            placeholders.update({f"hp/test_{n}": float("nan") for n in METRIC_NAMES})
+            params = {
+                "model": type(self.net).__name__,
+                "parameters": sum(p.numel() for p in self.net.parameters()),
+                "alpha": self.alpha,
+                "lr": self.lr,
+                "extrap_start": -1 if self.extrap_start is None else self.extrap_start,
+                "sequence_length": self.sequence_length,
+            }
+            params.update({k: v for k, v in self.hparams.items() if k not in params})
+            log_hp(params, placeholders)

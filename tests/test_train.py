@@ -1,0 +1,248 @@
+"""Training: the LightningModule, the two stages, resuming, sweeps and config errors (issue 6)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from toydata import make_toy_dataset
+
+from dpocc.forecaster import OccupancyForecaster
+from dpocc.shards import ShardDataset, ShardError
+from dpocc.train import ConfigError, build, train, validate_config
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+
+# Small versions of each network for 16 x 16 toy grids (same code paths as the paper's sizes).
+SMALL = {
+    "prednet": ["model.stack_sizes=[2,8,16]"],
+    "double_prong": ["model.static_stack_sizes=[2,8,16]", "model.dynamic_stack_sizes=[2,8]"],
+    "predrnnpp": ["model.hidden_channels=8", "model.kernel_size=3"],
+    "mim": ["model.hidden_channels=8", "model.height=16", "model.width=16"],
+}
+FAST = ["debug=fast", "~callbacks.progress", "stage.sequence_length=8"]
+
+
+def compose_train(overrides: list[str]):
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        return compose("train", overrides=overrides)
+
+
+def _cfg(tmp: Path, data: Path, model: str = "prednet", extra: list[str] = ()):
+    return compose_train(
+        [f"model={model}", *SMALL[model], *FAST, f"data.root={data}", f"run_dir={tmp}", *extra]
+    )
+
+
+def _fixed_batch(data: Path) -> dict[str, torch.Tensor]:
+    ds = ShardDataset(data, "train")
+    items = [ds[i] for i in (0, 5)]
+    return {k: torch.stack([it[k] for it in items]) for k in ("masses", "mask")}
+
+
+@pytest.mark.parametrize("model", sorted(SMALL))
+@pytest.mark.parametrize("extrap_start", [None, 3])
+def test_every_model_and_stage_overfits_a_fixed_batch(toy_dataset, tmp_path, model, extrap_start):
+    cfg = _cfg(tmp_path, toy_dataset, model)
+    torch.manual_seed(0)
+    module = OccupancyForecaster(
+        OmegaConf.to_container(cfg.model), sequence_length=8, extrap_start=extrap_start
+    )
+    batch = _fixed_batch(toy_dataset)
+    opt = torch.optim.Adam(module.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(12):
+        loss, _ = module._loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert all(torch.isfinite(torch.tensor(losses)))
+    assert losses[-1] < 0.8 * losses[0], losses
+
+
+def _net_state(ckpt: Path) -> dict[str, torch.Tensor]:
+    sd = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    return {k: v for k, v in sd.items() if k.startswith("net.")}
+
+
+def test_stage2_starts_from_stage1_weights(toy_dataset, tmp_path):
+    s1 = train(_cfg(tmp_path / "s1", toy_dataset, "double_prong"))
+    assert s1["stage"] == "one_step" and Path(s1["last_checkpoint"]).is_file()
+    cfg2 = _cfg(
+        tmp_path / "s2",
+        toy_dataset,
+        "double_prong",
+        ["stage=recursive", "stage.sequence_length=8", f"init_from={s1['last_checkpoint']}"],
+    )
+    _, module, _ = build(cfg2)
+    assert module.extrap_start == 5 and module.lr == pytest.approx(1e-5)
+    expected = _net_state(Path(s1["last_checkpoint"]))
+    got = {f"net.{k}": v for k, v in module.net.state_dict().items()}
+    assert expected.keys() == got.keys()
+    for k, v in expected.items():
+        assert torch.equal(v, got[k]), k
+    # a fresh module differs: the test can fail
+    torch.manual_seed(123)
+    stage2 = ["stage=recursive", "stage.sequence_length=8"]
+    _, fresh, _ = build(_cfg(tmp_path / "s3", toy_dataset, "double_prong", stage2))
+    assert any(not torch.equal(v, fresh.net.state_dict()[k[4:]]) for k, v in expected.items())
+
+
+def test_init_from_mismatching_checkpoint_is_a_clear_error(toy_dataset, tmp_path):
+    s1 = train(_cfg(tmp_path / "a", toy_dataset, "prednet"))
+    cfg = _cfg(tmp_path / "b", toy_dataset, "double_prong", [f"init_from={s1['last_checkpoint']}"])
+    with pytest.raises(ConfigError, match=r"init_from=.*do not fit model=DoubleProng"):
+        build(cfg)
+
+
+def test_resumed_run_ends_with_the_same_weights(toy_dataset, tmp_path):
+    extra = ["stage.max_epochs=2", "test_after_fit=false", "data.samples_per_epoch=6"]
+    full = train(_cfg(tmp_path / "full", toy_dataset, "prednet", extra))
+    first = train(_cfg(tmp_path / "part", toy_dataset, "prednet", [*extra, "stage.max_epochs=1"]))
+    assert first["epochs"] == 1
+    after_one_epoch = _net_state(Path(first["last_checkpoint"]))
+    resume = [*extra, f"ckpt_path={first['last_checkpoint']}"]
+    resumed = train(_cfg(tmp_path / "part", toy_dataset, "prednet", resume))
+    assert resumed["global_step"] == full["global_step"] == 6
+    a, b = _net_state(Path(full["last_checkpoint"])), _net_state(Path(resumed["last_checkpoint"]))
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-6), k
+    # and after one epoch the weights were still different
+    assert any(not torch.allclose(a[k], after_one_epoch[k]) for k in a)
+
+
+def test_run_directory_holds_config_checkpoints_events_and_metrics(toy_dataset, tmp_path):
+    summary = train(_cfg(tmp_path, toy_dataset, "prednet"))
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["model"] == "PredNet" and metrics["parameters"] == summary["parameters"]
+    for split in ("val", "test"):
+        assert len(metrics[split]["mse"]["per_step"]) == 7  # frames 1..7 of 8
+        assert 0 <= metrics[split]["mse"]["mean"] <= 1
+    saved = OmegaConf.load(tmp_path / "config.yaml")
+    assert saved.model._target_ == "dpocc.models.PredNet"
+    assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))
+def test_every_experiment_config_composes_and_instantiates(toy_dataset, tmp_path, name):
+    overrides = [f"experiment={name}", f"data.root={toy_dataset}", f"run_dir={tmp_path}"]
+    if not torch.cuda.is_available():
+        overrides += ["trainer.accelerator=cpu", "trainer.devices=1", "trainer.precision=32-true"]
+    cfg = compose_train(overrides)
+    OmegaConf.resolve(cfg)
+    _, module, trainer = build(cfg)
+    assert module.alpha == cfg.loss.alpha
+    assert trainer.max_epochs == cfg.stage.max_epochs
+
+
+def test_paper_experiment_carries_the_paper_values(toy_dataset, tmp_path):
+    for stage, lr in (("one_step", 1e-4), ("recursive", 1e-5)):
+        cfg = compose_train(["experiment=paper", f"stage={stage}", f"run_dir={tmp_path}"])
+        assert cfg.stage.lr == pytest.approx(lr)
+        assert (cfg.data.batch_size, cfg.data.samples_per_epoch) == (16, 2000)
+        assert (cfg.stage.max_epochs, cfg.loss.alpha) == (60, 10.0)
+
+
+@pytest.mark.parametrize(
+    ("extra", "error", "match"),
+    [
+        (["loss.alpha=-1"], ConfigError, r"loss\.alpha must be a finite number >= 0, got -1"),
+        (["stage.extrap_start=8"], ConfigError, r"stage\.extrap_start .* \[1, 7\], got 8"),
+        (["stage.sequence_length=20"], ConfigError, "has windows of 8 frames"),
+        (["stage.lr=0"], ConfigError, r"stage\.lr must be > 0"),
+    ],
+)
+def test_bad_config_fails_before_any_work(toy_dataset, tmp_path, extra, error, match):
+    with pytest.raises(error, match=match):
+        validate_config(_cfg(tmp_path, toy_dataset, "prednet", extra))
+
+
+def test_grid_not_divisible_by_downsampling(tmp_path):
+    data = make_toy_dataset(tmp_path / "d18", segments=2, frames=10, grid=18)
+    with pytest.raises(ConfigError, match=r"grid 18x18 .* not divisible .* factor 4"):
+        validate_config(_cfg(tmp_path, data, "prednet"))
+
+
+def test_data_directory_without_shards(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ShardError, match=r"no manifest\.json"):
+        validate_config(_cfg(tmp_path, tmp_path / "empty", "prednet"))
+    with pytest.raises(ShardError, match="no such directory"):
+        validate_config(_cfg(tmp_path, tmp_path / "missing", "prednet"))
+
+
+def _cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    return subprocess.run(
+        [sys.executable, "-m", "dpocc.train", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_unknown_model_lists_the_choices(tmp_path):
+    res = _cli(["model=convlstm9000"], tmp_path)
+    assert res.returncode != 0
+    assert "Could not find 'model/convlstm9000'" in res.stderr
+    assert "double_prong" in res.stderr and "predrnnpp" in res.stderr
+
+
+def test_ddp_inside_multirun_is_refused(toy_dataset, tmp_path):
+    res = _cli(
+        [
+            "-m",
+            "trainer=ddp",
+            "model=prednet",
+            f"data.root={toy_dataset}",
+            *SMALL["prednet"],
+            *FAST,
+            f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        ],
+        tmp_path,
+    )
+    assert res.returncode != 0
+    assert "DDP inside a Hydra multirun is refused" in res.stderr
+
+
+def test_alpha_multirun_gives_one_run_directory_per_value(toy_dataset, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    sweep = tmp_path / "sweep"
+    res = _cli(
+        [
+            "-m",
+            "loss.alpha=1,100",
+            "model=prednet",
+            f"data.root={toy_dataset}",
+            *SMALL["prednet"],
+            *FAST,
+            f"hydra.sweep.dir={sweep}",
+        ],
+        tmp_path,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    runs = sorted(p for p in sweep.iterdir() if p.is_dir() and (p / "metrics.json").exists())
+    assert [json.loads((r / "metrics.json").read_text())["alpha"] for r in runs] == [1.0, 100.0]
+    for run in runs:
+        acc = EventAccumulator(str(run / "tb"))
+        acc.Reload()
+        scalars = set(acc.Tags()["scalars"])
+        assert {"val/mse", "val/is", "test/mse", "train/loss_step"} <= scalars
+        assert "val/mse/step_01" in scalars
+        assert any("lr" in t for t in scalars)
+        assert "val/prediction" in acc.Tags()["images"]
+        hp_files = list((run / "tb").glob("events.out.tfevents.*"))
+        assert any(b"_hparams_/experiment" in f.read_bytes() for f in hp_files)

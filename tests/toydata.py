@@ -1,0 +1,67 @@
+"""A tiny synthetic eOGM dataset in the shard format (no LiDAR involved), for tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dpocc.shards import build_manifest, write_manifest, write_segment
+
+TOY_GRID = 16
+TOY_SEQUENCE = 8
+
+
+def make_toy_dataset(
+    root: Path,
+    *,
+    segments: int = 4,
+    frames: int = 24,
+    grid: int = TOY_GRID,
+    sequence_length: int = TOY_SEQUENCE,
+    seed: int = 0,
+) -> Path:
+    """Write eOGM shards of a square moving across a walled, partly unknown area.
+
+    Masses are the measurement values of SPEC section 2 (0.95 occupied / free); the moving square
+    is the dynamic mask. Every frame has a moving object, so every segment is trainable.
+    """
+    rng = np.random.default_rng(seed)
+    records = []
+    for s in range(segments):
+        masses = np.zeros((frames, 2, grid, grid), np.float32)
+        mask = np.zeros((frames, grid, grid), np.uint8)
+        masses[:, 1] = 0.95  # free
+        masses[:, 1, :, : grid // 4] = 0.0  # an unknown strip
+        masses[:, 0, 0, :], masses[:, 1, 0, :] = 0.95, 0.0  # a wall
+        row = int(rng.integers(3, grid - 4))
+        speed = int(rng.integers(1, 3))
+        for t in range(frames):
+            col = (2 + speed * t) % (grid - 2)
+            masses[t, 0, row : row + 2, col : col + 2] = 0.95
+            masses[t, 1, row : row + 2, col : col + 2] = 0.0
+            mask[t, row : row + 2, col : col + 2] = 1
+        name = f"toy-{s:03d}"
+        records.append(
+            write_segment(
+                root,
+                name,
+                masses.astype(np.float16),
+                mask,
+                timestamps=[t * 100_000 for t in range(frames)],
+                segment_hash="toy",
+            )
+        )
+    manifest = build_manifest(
+        records,
+        settings={"toy": True, "seed": seed},
+        segment_hash="toy",
+        grid={"height": grid, "width": grid, "resolution": 1 / 3},
+        dataset={
+            "sequence_length": sequence_length,
+            "split": {"seed": 0, "fractions": {"train": 0.5, "val": 0.25, "test": 0.25}},
+            "val": {"stride": 4},
+        },
+    )
+    write_manifest(root, manifest)
+    return root
