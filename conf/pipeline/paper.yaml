@@ -1,0 +1,15 @@
+# The paper's study (SPEC sections 4-7) on one dataset, for a GPU machine: `make paper`.
+# `make paper DATA=waymo ROOT=<v2 root>` generates from the Waymo Open Dataset instead.
+name: paper
+out: outputs/paper
+data_root: null      # null: generate into <out>/data; a path: use that dataset as it is
+generate:            # python -m dpocc.generate overrides
+  - grid=paper       # SPEC section 1: 128 x 128 cells of 1/3 m
+  - source.num_segments=1000   # Waymo-sized: the paper's 3061/780/1071 windows (SPEC section 4)
+  - workers=8
+extra_generate: []   # e.g. [source=waymo, source.root=/data/waymo_v2]
+train:               # python -m dpocc.train overrides, both stages
+  - experiment=paper
+models: [double_prong, mim, predrnnpp, prednet]
+report:
+  sequences: [0, 10, 20]

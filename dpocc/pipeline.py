@@ -1,0 +1,167 @@
+"""The whole study in one command: generate data, train both stages of every model, evaluate,
+report. ``python -m dpocc.pipeline demo`` (``make demo``) or ``... paper`` (``make paper``).
+
+A preset is ``conf/pipeline/<name>.yaml``: the output folder, the overrides passed to
+``dpocc.generate`` and ``dpocc.train``, the models, and the report's sequences. Every step skips
+work already done, so an interrupted pipeline resumes where it stopped:
+
+- generation resumes segment by segment (``dpocc.generate`` skips finished segments);
+- a training run with ``metrics.json`` is done; one with ``checkpoints/last.ckpt`` but no
+  ``metrics.json`` is resumed from it (optimizer, epoch and step restored);
+- an evaluation newer than its checkpoint is kept.
+
+Each step runs as its own process (the same commands a user would type, printed before running).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+
+__all__ = ["Pipeline", "main"]
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf" / "pipeline"
+STAGES = ("one_step", "recursive")
+
+
+def _run(cmd: list[str]) -> None:
+    print(f"\n$ {shlex.join(cmd)}", flush=True)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    print(f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+class Pipeline:
+    """Runs one preset; see the module docstring.
+
+    Args:
+        preset: a preset name (``conf/pipeline/<name>.yaml``) or a YAML path.
+        overrides: ``key=value`` changes to the preset (OmegaConf dotlist), e.g.
+            ``out=outputs/x`` or ``models=[prednet]``.
+    """
+
+    def __init__(self, preset: str, overrides: list[str] | None = None) -> None:
+        path = Path(preset) if preset.endswith(".yaml") else CONF_DIR / f"{preset}.yaml"
+        if not path.is_file():
+            known = sorted(p.stem for p in CONF_DIR.glob("*.yaml"))
+            raise FileNotFoundError(f"pipeline preset {preset!r} not found; known: {known}")
+        cfg = OmegaConf.merge(OmegaConf.load(path), OmegaConf.from_dotlist(overrides or []))
+        for key in ("out", "models", "generate", "train"):  # required fields
+            if key not in cfg:
+                raise KeyError(f"{path}: the preset lacks the field {key!r}")
+        self.cfg = cfg
+        self.out = Path(str(cfg.out))
+        self.data_root = Path(str(cfg.get("data_root") or self.out / "data"))
+        self.python = sys.executable
+
+    def run_dir(self, model: str, stage: str) -> Path:
+        return self.out / "runs" / model / stage
+
+    def generate(self) -> None:
+        if self.cfg.get("data_root"):
+            print(f"using the existing dataset {self.data_root}")
+            return
+        extra = list(self.cfg.get("extra_generate") or [])
+        _run(
+            [
+                self.python,
+                "-m",
+                "dpocc.generate",
+                *self.cfg.generate,
+                *extra,
+                f"out_dir={self.data_root}",
+            ]
+        )
+
+    def train(self, model: str, stage: str) -> Path:
+        run = self.run_dir(model, stage)
+        if (run / "metrics.json").is_file() and not json.loads(
+            (run / "metrics.json").read_text()
+        ).get("interrupted"):
+            print(f"done already: {run}")
+            return run
+        cmd = [
+            self.python,
+            "-m",
+            "dpocc.train",
+            *self.cfg.train,
+            f"model={model}",
+            f"stage={stage}",
+            f"data.root={self.data_root}",
+            f"hydra.run.dir={run}",
+        ]
+        last = run / "checkpoints" / "last.ckpt"
+        if last.is_file():
+            cmd.append(f"ckpt_path={last}")
+        if stage == "recursive":
+            cmd.append(f"init_from={self._stage1_checkpoint(model)}")
+        _run(cmd)
+        return run
+
+    def _stage1_checkpoint(self, model: str) -> Path:
+        from dpocc.evaluate import find_checkpoint
+
+        return find_checkpoint(self.run_dir(model, "one_step"), "best")
+
+    def evaluate(self, run: Path) -> None:
+        from dpocc.evaluate import find_checkpoint
+
+        result = run / "eval" / "test_metrics.json"
+        ckpt = find_checkpoint(run, "best")
+        if result.is_file() and result.stat().st_mtime > ckpt.stat().st_mtime:
+            print(f"evaluated already: {result}")
+            return
+        _run([self.python, "-m", "dpocc.evaluate", str(run)])
+
+    def report(self, runs: list[Path]) -> Path:
+        out = self.out / "report"
+        seqs = [str(s) for s in self.cfg.get("report", {}).get("sequences", [0])]
+        _run(
+            [
+                self.python,
+                "-m",
+                "dpocc.report",
+                *map(str, runs),
+                "--out",
+                str(out),
+                "--sequences",
+                *seqs,
+            ]
+        )
+        return out
+
+    def run(self) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        self.generate()
+        final_runs = []
+        for model in self.cfg.models:
+            for stage in STAGES:
+                run = self.train(model, stage)
+            final_runs.append(run)
+        for run in final_runs:
+            self.evaluate(run)
+        report = self.report(final_runs)
+        minutes = (time.perf_counter() - t0) / 60
+        print(f"\npipeline {self.cfg.get('name', '')} finished in {minutes:.1f} min")
+        print(f"table: {report / 'table1.md'}\nfigures: {report}/")
+        return {"report": str(report), "runs": [str(r) for r in final_runs], "minutes": minutes}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m dpocc.pipeline", description=__doc__.split("\n")[0])
+    p.add_argument("preset", help="conf/pipeline/<preset>.yaml, e.g. demo or paper")
+    p.add_argument("overrides", nargs="*", help="preset changes, e.g. out=outputs/x")
+    args = p.parse_args(argv)
+    Pipeline(args.preset, args.overrides).run()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,333 @@
+"""The paper's Table I and Figures 3-4 from evaluated runs: ``python -m dpocc.report RUN ...``.
+
+Inputs are training run directories evaluated by :mod:`dpocc.evaluate` (each holds
+``eval/test_metrics.json``). Outputs, in ``--out``:
+
+- ``table1.md`` and ``table1.csv``: model, parameters, MSE x1e-2, dynamic MSE x1e-3, IS, each
+  mean +- standard error over the predicted steps (SPEC section 7), beside the paper's values;
+- ``figure4.png``: MSE, dynamic MSE and IS against prediction time, one curve per model;
+- ``figure3_seq<i>.png``: qualitative strips of chosen test windows (inputs, ground truth and each
+  model at 0.1, 0.5, 1.0 and 1.5 s) in the paper's colours (occupied red, occluded green, free
+  blue), and ``sequence.gif``, one window animated;
+- ``tb/``: the same figures and table in TensorBoard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+from dpocc.viz import eogm_to_rgb
+
+__all__ = [
+    "DISPLAY_NAMES",
+    "PAPER_TABLE",
+    "figure3",
+    "figure4",
+    "load_results",
+    "main",
+    "table1",
+    "write_gif",
+]
+
+DISPLAY_NAMES = {
+    "DoubleProng": "Double-prong",
+    "MIM": "MIM",
+    "PredRNNpp": "PredRNN++",
+    "PredNet": "PredNet",
+}
+ORDER = ["DoubleProng", "MIM", "PredRNNpp", "PredNet"]
+
+# Table I of the paper (SPEC section 7): params, MSE x1e-2, dynamic MSE x1e-3, IS.
+PAPER_TABLE = {
+    "DoubleProng": ("1.8M", 3.17, 2.03, 5.86),
+    "MIM": ("6.8M", 3.41, 2.23, 6.86),
+    "PredRNNpp": ("1.8M", 3.45, 2.38, 7.08),
+    "PredNet": ("1.2M", 3.50, 2.53, 7.58),
+}
+FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (SPEC section 7)
+
+
+def load_results(runs: Sequence[str | Path], split: str = "test") -> list[dict[str, Any]]:
+    """Read ``eval/<split>_metrics.json`` of each run, in the paper's model order.
+
+    Each result gains a ``label``: the model's display name, with the run directory's name added
+    when two runs share a model.
+    """
+    results = []
+    for run in runs:
+        path = Path(run) / "eval" / f"{split}_metrics.json"
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path}: missing; evaluate the run first: python -m dpocc.evaluate {run}"
+            )
+        res = json.loads(path.read_text())
+        res["run_dir"] = str(run)
+        results.append(res)
+    models = [r["model"] for r in results]
+    for r in results:
+        name = DISPLAY_NAMES.get(r["model"], r["model"])
+        r["label"] = (
+            name if models.count(r["model"]) == 1 else f"{name} ({Path(r['run_dir']).name})"
+        )
+    rank = {m: i for i, m in enumerate(ORDER)}
+    return sorted(results, key=lambda r: (rank.get(r["model"], len(ORDER)), r["label"]))
+
+
+def _pm(metric: dict[str, Any], scale: float, digits: int = 2) -> str:
+    return f"{metric['mean'] * scale:.{digits}f} ± {metric['se'] * scale:.{digits}f}"
+
+
+def _params(n: int) -> str:
+    return f"{n / 1e6:.2f}M"
+
+
+def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
+    """Write ``table1.md`` / ``table1.csv``; return the Markdown."""
+    head = (
+        "| model | params | MSE ×1e-2 | dynamic MSE ×1e-3 | IS | paper MSE ×1e-2 | "
+        "paper dynamic MSE ×1e-3 | paper IS |\n|---|---|---|---|---|---|---|---|\n"
+    )
+    rows, csv_rows = [], []
+    for r in results:
+        paper = PAPER_TABLE.get(r["model"], ("", None, None, None))
+        paper_cells = [f"{v:.2f}" if v is not None else "" for v in paper[1:]]
+        rows.append(
+            f"| {r['label']} | {_params(r['parameters'])} | {_pm(r['mse'], 1e2)} | "
+            f"{_pm(r['dynamic_mse'], 1e3)} | {_pm(r['is'], 1.0)} | "
+            + " | ".join(paper_cells)
+            + " |"
+        )
+        csv_rows.append(
+            [
+                r["label"],
+                r["parameters"],
+                r["mse"]["mean"] * 1e2,
+                r["mse"]["se"] * 1e2,
+                r["dynamic_mse"]["mean"] * 1e3,
+                r["dynamic_mse"]["se"] * 1e3,
+                r["is"]["mean"],
+                r["is"]["se"],
+                *paper[1:],
+            ]
+        )
+    md = head + "\n".join(rows) + "\n"
+    (out_dir / "table1.md").write_text(md)
+    with (out_dir / "table1.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            [
+                "model",
+                "parameters",
+                "mse_x1e-2",
+                "mse_se_x1e-2",
+                "dynamic_mse_x1e-3",
+                "dynamic_mse_se_x1e-3",
+                "is",
+                "is_se",
+                "paper_mse_x1e-2",
+                "paper_dynamic_mse_x1e-3",
+                "paper_is",
+            ]
+        )
+        w.writerows(csv_rows)
+    return md
+
+
+def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
+    """MSE, dynamic MSE and IS against prediction time, one curve (+- SE band) per model."""
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    panels = (("mse", "MSE", 1.0), ("dynamic_mse", "dynamic MSE", 1.0), ("is", "IS", 1.0))
+    for ax, (key, title, scale) in zip(axes, panels, strict=True):
+        for r in results:
+            mean = np.asarray(r[key]["per_step"], dtype=float) * scale
+            se = np.nan_to_num(np.asarray(r[key]["per_step_se"], dtype=float)) * scale
+            t = (np.arange(len(mean)) + 1) * float(r.get("step_seconds", 0.1))
+            ax.plot(t, mean, marker="o", ms=3, label=r["label"])
+            ax.fill_between(t, mean - se, mean + se, alpha=0.2)
+        ax.set_xlabel("prediction time (s)")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.savefig(path, dpi=130)
+    return fig
+
+
+def _load_module(run_dir: str, extrap_start: int) -> Any:
+    from dpocc.evaluate import find_checkpoint
+    from dpocc.forecaster import OccupancyForecaster
+
+    ckpt = find_checkpoint(Path(run_dir), "best")
+    module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
+    module.configure_evaluation(extrap_start)
+    return module.eval()
+
+
+def figure3(
+    inputs: torch.Tensor,
+    truth: torch.Tensor,
+    predictions: dict[str, torch.Tensor],
+    path: Path | None = None,
+    step_seconds: float = 0.1,
+    times: Sequence[float] = FIGURE3_TIMES,
+) -> plt.Figure:
+    """Qualitative strip of one window.
+
+    Args:
+        inputs: input masses ``(T_in, 2, H, W)``.
+        truth: true masses of the predicted frames ``(T_out, 2, H, W)``.
+        predictions: label -> predicted masses ``(T_out, 2, H, W)``.
+        times: prediction times to show, seconds after the last input.
+    """
+    steps = [round(t / step_seconds) - 1 for t in times]
+    steps = [s for s in steps if 0 <= s < len(truth)]
+    cols = max(len(inputs), len(steps))
+    rows = [
+        (
+            "inputs",
+            [eogm_to_rgb(m) for m in inputs],
+            [f"t={i - len(inputs) + 1}" for i in range(len(inputs))],
+        )
+    ]
+    labels = [f"+{(s + 1) * step_seconds:.1f} s" for s in steps]
+    rows.append(("ground truth", [eogm_to_rgb(truth[s]) for s in steps], labels))
+    for name, pred in predictions.items():
+        rows.append((name, [eogm_to_rgb(pred[s]) for s in steps], labels))
+    fig, axes = plt.subplots(len(rows), cols, figsize=(1.9 * cols, 1.9 * len(rows)), squeeze=False)
+    for i, (name, images, titles) in enumerate(rows):
+        for j in range(cols):
+            ax = axes[i, j]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j < len(images):
+                ax.imshow(images[j], origin="lower", interpolation="nearest")
+                ax.set_title(titles[j], fontsize=8)
+            else:
+                ax.axis("off")
+        axes[i, 0].set_ylabel(name, fontsize=9)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=130)
+    return fig
+
+
+def write_gif(
+    inputs: torch.Tensor,
+    truth: torch.Tensor,
+    predictions: dict[str, torch.Tensor],
+    path: Path,
+    scale: int = 3,
+    frame_ms: int = 200,
+) -> None:
+    """Animate one window: ground truth beside each model, inputs first, then predictions."""
+    from PIL import Image, ImageDraw
+
+    names = ["ground truth", *predictions]
+    frames = []
+    seq_true = torch.cat([inputs, truth])
+    for t in range(len(seq_true)):
+        tiles = [eogm_to_rgb(seq_true[t])]
+        for pred in predictions.values():
+            k = t - len(inputs)
+            tiles.append(eogm_to_rgb(pred[k]) if k >= 0 else eogm_to_rgb(inputs[t]))
+        tiles = [np.flipud(np.asarray(x)) for x in tiles]
+        h, w = tiles[0].shape[:2]
+        canvas = np.ones((h * scale + 16, len(tiles) * (w * scale + 4), 3), dtype=np.uint8) * 255
+        for i, tile in enumerate(tiles):
+            img = (np.clip(tile, 0, 1) * 255).astype(np.uint8).repeat(scale, 0).repeat(scale, 1)
+            x0 = i * (w * scale + 4)
+            canvas[16:, x0 : x0 + w * scale] = img
+        im = Image.fromarray(canvas)
+        draw = ImageDraw.Draw(im)
+        phase = "input" if t < len(inputs) else f"+{(t - len(inputs) + 1) * 0.1:.1f} s"
+        for i, name in enumerate(names):
+            draw.text((i * (w * scale + 4) + 2, 2), f"{name} {phase}", fill=(0, 0, 0))
+        frames.append(im)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=frame_ms, loop=0)
+
+
+def build_report(
+    runs: Sequence[str | Path],
+    out_dir: str | Path,
+    *,
+    sequences: Sequence[int] = (0,),
+    gif_sequence: int | None = None,
+    data_root: str | None = None,
+) -> dict[str, Any]:
+    """Write Table I, Figure 4, Figure 3 strips, a GIF and TensorBoard copies; return paths."""
+    from omegaconf import OmegaConf
+    from torch.utils.tensorboard import SummaryWriter
+
+    from dpocc.shards import ShardDataset
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = load_results(runs)
+    md = table1(results, out)
+    fig4 = figure4(results, out / "figure4.png")
+    writer = SummaryWriter(str(out / "tb"))
+    writer.add_text("table1", md)
+    writer.add_figure("figure4", fig4)
+    extrap = int(results[0].get("extrap_start") or 5)
+    root = data_root or OmegaConf.load(Path(results[0]["run_dir"]) / "config.yaml").data.root
+    ds = ShardDataset(root, split="test")
+    written = {"table": str(out / "table1.md"), "figure4": str(out / "figure4.png"), "figure3": []}
+    gif_idx = sequences[0] if gif_sequence is None else gif_sequence
+    modules = {r["label"]: _load_module(r["run_dir"], extrap) for r in results}
+    for idx in dict.fromkeys([*sequences, gif_idx]):
+        if not 0 <= idx < len(ds):
+            raise IndexError(f"sequence {idx} is outside the test split (0..{len(ds) - 1})")
+        item = ds[idx]
+        batch = {"masses": item["masses"][None], "mask": item["mask"][None]}
+        with torch.no_grad():
+            preds = {name: m.predict_masses(batch)[0] for name, m in modules.items()}
+        inputs, truth = item["masses"][:extrap], item["masses"][extrap:]
+        if idx in sequences:
+            path = out / f"figure3_seq{idx}.png"
+            fig = figure3(inputs, truth, preds, path)
+            writer.add_figure(f"figure3/seq{idx}", fig)
+            plt.close(fig)
+            written["figure3"].append(str(path))
+        if idx == gif_idx:
+            write_gif(inputs, truth, preds, out / "sequence.gif")
+            written["gif"] = str(out / "sequence.gif")
+    writer.close()
+    plt.close(fig4)
+    return written
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m dpocc.report", description=__doc__.split("\n")[0])
+    p.add_argument("runs", nargs="+", type=Path, help="evaluated training run directories")
+    p.add_argument("--out", type=Path, default=Path("reports/latest"))
+    p.add_argument("--sequences", type=int, nargs="+", default=[0], help="test windows for Fig. 3")
+    p.add_argument("--gif-sequence", type=int, default=None)
+    p.add_argument("--data-root", default=None)
+    args = p.parse_args(argv)
+    written = build_report(
+        args.runs,
+        args.out,
+        sequences=args.sequences,
+        gif_sequence=args.gif_sequence,
+        data_root=args.data_root,
+    )
+    print((args.out / "table1.md").read_text())
+    print(
+        f"figures: {args.out}/ (figure4.png, {len(written['figure3'])} figure3 strip(s), "
+        f"sequence.gif); TensorBoard: tensorboard --logdir {args.out / 'tb'}"
+    )
+
+
+if __name__ == "__main__":
+    main()
