@@ -12,8 +12,11 @@ PIP := $(PY) -m pip --disable-pip-version-check
 STAMP := $(VENV)/.dpocc-installed
 SPEC_FILE := $(VENV)/.torch-spec
 PYTEST_ARGS ?=
+# make paper DATA=waymo ROOT=<Waymo v2 root>: the paper's study on the Waymo Open Dataset.
+DATA ?= sim
+ROOT ?=
 
-.PHONY: help setup test test-all lint format demo bench clean
+.PHONY: help setup test test-all lint format demo paper bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-10s %s\n", $$1, $$2}'
@@ -49,8 +52,17 @@ format: setup ## apply ruff's fixes and formatting
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-demo: setup ## the main job on the embedded synthetic data
-	$(PY) benchmarks/bench_metrics.py
+demo: setup ## the whole study on the embedded simulator, CPU-sized (minutes; resumes)
+	$(PY) -m dpocc.pipeline demo
+
+paper: setup ## the whole study at the paper's scale, for a GPU (DATA=waymo ROOT=... for Waymo)
+ifeq ($(DATA),waymo)
+	@test -n "$(ROOT)" || { echo "error: make paper DATA=waymo needs ROOT=<Waymo v2 root>" >&2; exit 1; }
+	$(PY) -m dpocc.pipeline paper out=outputs/paper-waymo \
+		'extra_generate=[source=waymo,source.root=$(ROOT)]'
+else
+	$(PY) -m dpocc.pipeline paper
+endif
 
 bench: setup ## run every benchmark script
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

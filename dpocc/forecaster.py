@@ -148,9 +148,14 @@ class OccupancyForecaster(L.LightningModule):
                 f"{self.sequence_length}; regenerate the data or change the stage config"
             )
 
-    def _loss(self, batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, Any]]:
+    def _loss(
+        self, batch: Mapping[str, torch.Tensor], pred: Any = None
+    ) -> tuple[torch.Tensor, dict[str, Any]]:
+        """Training loss of ``batch``; ``pred`` is the network's output when already computed
+        (with the training fusion setting)."""
         self._check_batch(batch)
-        pred = self(batch["masses"], batch["mask"], normalize=self.train_fusion_normalized)
+        if pred is None:
+            pred = self(batch["masses"], batch["mask"], normalize=self.train_fusion_normalized)
         s = slice(self.first_target, None)
         dyn = pred.dynamic[:, s] if pred.dynamic is not None else None
         terms = forecast_loss(
@@ -182,15 +187,25 @@ class OccupancyForecaster(L.LightningModule):
 
         The double prong's fusion is renormalized here when ``eval_fusion_normalized`` is set.
         """
-        pred = self(batch["masses"], batch["mask"], normalize=False)
+        return self._eval_masses(self(batch["masses"], batch["mask"], normalize=False), False)
+
+    def _eval_masses(self, pred: Any, normalized: bool) -> torch.Tensor:
+        """Predicted frames of a network output made with ``normalize=normalized``."""
         masses = pred.masses
-        if pred.conflict is not None and self.eval_fusion_normalized:
+        if pred.conflict is not None and self.eval_fusion_normalized and not normalized:
             masses = evidential.renormalize(masses, pred.conflict)
         return masses[:, self.first_target :].float().clamp(0.0, 1.0)
 
-    def _evaluate(self, batch: Mapping[str, torch.Tensor], metrics: nn.ModuleDict) -> torch.Tensor:
+    def _evaluate(
+        self, batch: Mapping[str, torch.Tensor], metrics: nn.ModuleDict, pred: Any = None
+    ) -> torch.Tensor:
+        """Update ``metrics`` on ``batch``; ``pred`` is an output made with ``normalize=False``
+        (or the training setting when that equals the evaluation one), else computed here."""
         self._check_batch(batch)
-        pred = self.predict_masses(batch)
+        if pred is None or (self.train_fusion_normalized and not self.eval_fusion_normalized):
+            pred = self.predict_masses(batch)
+        else:
+            pred = self._eval_masses(pred, self.train_fusion_normalized)
         target = batch["masses"][:, self.first_target :].float()
         mask = batch["mask"][:, self.first_target :].float()
         p_true = evidential.pignistic(target).clamp(0.0, 1.0)
@@ -202,9 +217,10 @@ class OccupancyForecaster(L.LightningModule):
         return pred
 
     def validation_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
-        loss, _ = self._loss(batch)
+        out = self(batch["masses"], batch["mask"], normalize=self.train_fusion_normalized)
+        loss, _ = self._loss(batch, out)
         self.log("val/loss", loss, on_epoch=True, sync_dist=True, batch_size=len(batch["masses"]))
-        pred = self._evaluate(batch, self.val_metrics)
+        pred = self._evaluate(batch, self.val_metrics, out)
         if batch_idx == 0 and self._figure_batch is None:
             self._figure_batch = {
                 "masses": batch["masses"][:1].detach().cpu(),

@@ -97,6 +97,7 @@ class Pipeline:
             f"stage={stage}",
             f"data.root={self.data_root}",
             f"hydra.run.dir={run}",
+            *(self.cfg.get("model_overrides") or {}).get(model, []),
         ]
         last = run / "checkpoints" / "last.ckpt"
         if last.is_file():

@@ -5,15 +5,22 @@ name: demo
 out: outputs/demo
 data_root: null
 generate:
-  - grid=small                     # 64 x 64 cells of 1/3 m
+  - grid=demo                      # 48 x 48 cells of 0.5 m
   - source.num_segments=8
   - source.frames_per_segment=60   # 6 s segments
   - source.lidar.columns=1024      # fewer LiDAR columns than Waymo's 2650
   - workers=2
-  - dataset.split.fractions={train:0.5,val:0.125,test:0.375}
+  - "dataset.split.fractions={train:0.5,val:0.125,test:0.375}"
 extra_generate: []
 train:
   - experiment=demo
 models: [double_prong, mim, predrnnpp, prednet]
+# Narrower networks than the paper's (same architectures and code paths): the paper sizes are
+# 1.9M / 6.8M / 1.8M / 1.2M parameters (README), too slow to train in minutes on 2 CPU cores.
+model_overrides:
+  double_prong: ["model.static_stack_sizes=[2,16,32]", "model.dynamic_stack_sizes=[2,16]"]
+  mim: [model.hidden_channels=12, model.height=null, model.width=null]
+  predrnnpp: [model.hidden_channels=12, model.kernel_size=3]
+  prednet: ["model.stack_sizes=[2,16,24]"]
 report:
   sequences: [0, 3]

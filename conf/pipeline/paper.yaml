@@ -5,9 +5,11 @@ out: outputs/paper
 data_root: null      # null: generate into <out>/data; a path: use that dataset as it is
 generate:            # python -m dpocc.generate overrides
   - grid=paper       # SPEC section 1: 128 x 128 cells of 1/3 m
-  - source.num_segments=1000   # Waymo-sized: the paper's 3061/780/1071 windows (SPEC section 4)
   - workers=8
-extra_generate: []   # e.g. [source=waymo, source.root=/data/waymo_v2]
+# Source settings; `make paper DATA=waymo ROOT=...` replaces them with
+# [source=waymo, source.root=<root>]. 1000 simulated segments of 20 s: Waymo-sized, the paper
+# used 3061 / 780 / 1071 windows (SPEC section 4).
+extra_generate: [source.num_segments=1000]
 train:               # python -m dpocc.train overrides, both stages
   - experiment=paper
 models: [double_prong, mim, predrnnpp, prednet]
