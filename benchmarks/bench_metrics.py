@@ -63,7 +63,7 @@ def main() -> None:
     ap.add_argument("--width", type=int, help="grid width (overrides --size)")
     ap.add_argument("--batch", type=int, default=16, help="sequences per batch B")
     ap.add_argument("--steps", type=int, default=15, help="predicted steps T per sequence")
-    ap.add_argument("--repeats", type=int, default=5, help="timed runs; the best is reported")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs; the best is reported")
     ap.add_argument("--chunk", type=int, nargs="*", help="also time image_similarity chunks")
     ap.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
     args = ap.parse_args()
