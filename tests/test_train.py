@@ -48,9 +48,25 @@ def _fixed_batch(data: Path) -> dict[str, torch.Tensor]:
     return {k: torch.stack([it[k] for it in items]) for k in ("masses", "mask")}
 
 
+SLOW_RECURSIVE = {"mim", "predrnnpp"}  # recursive backprop through 5 fed-back steps: seconds each
+
+
+@pytest.mark.parametrize(
+    "model",
+    [pytest.param(m, marks=pytest.mark.slow) if m in SLOW_RECURSIVE else m for m in sorted(SMALL)],
+)
+@pytest.mark.parametrize("extrap_start", [3])
+def test_recursive_stage_overfits_a_fixed_batch(toy_dataset, tmp_path, model, extrap_start):
+    _overfit(toy_dataset, tmp_path, model, extrap_start)
+
+
 @pytest.mark.parametrize("model", sorted(SMALL))
-@pytest.mark.parametrize("extrap_start", [None, 3])
-def test_every_model_and_stage_overfits_a_fixed_batch(toy_dataset, tmp_path, model, extrap_start):
+def test_one_step_stage_overfits_a_fixed_batch(toy_dataset, tmp_path, model):
+    _overfit(toy_dataset, tmp_path, model, None)
+
+
+def _overfit(toy_dataset, tmp_path, model, extrap_start):
+    """A few Adam steps on one fixed batch must lower the loss clearly."""
     cfg = _cfg(tmp_path, toy_dataset, model)
     torch.manual_seed(0)
     module = OccupancyForecaster(
@@ -135,7 +151,12 @@ def test_run_directory_holds_config_checkpoints_events_and_metrics(toy_dataset, 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))
 def test_every_experiment_config_composes_and_instantiates(toy_dataset, tmp_path, name):
-    overrides = [f"experiment={name}", f"data.root={toy_dataset}", f"run_dir={tmp_path}"]
+    overrides = [
+        f"experiment={name}",
+        f"data.root={toy_dataset}",
+        f"run_dir={tmp_path}",
+        "stage.sequence_length=8",
+    ]
     if not torch.cuda.is_available():
         overrides += ["trainer.accelerator=cpu", "trainer.devices=1", "trainer.precision=32-true"]
     cfg = compose_train(overrides)
