@@ -18,7 +18,10 @@ Reference cases, built with the same weights:
   separate what the fused convolution and the layout each bring.
 
 The summary prints the double prong's fastest forward+backward against the four-gate double
-prong's fp32 time measured in the same run, and MIM's peak memory.
+prong's fp32 time measured in the same run, then an interleaved comparison in one process
+(``--compare-rounds`` rounds of double prong bf16, double prong fp32, four-gate fp32, one
+fwd+bwd each), whose per-round ratios are robust to bursts of load from other processes, and
+MIM's peak memory.
 
 Usage::
 
@@ -87,6 +90,14 @@ def build(name: str, size: int, checkpoint: str):
     return model
 
 
+def set_threads(threads: int) -> None:
+    """Use ``threads`` CPU threads (0: torch's default)."""
+    import torch
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+
+
 def peak_rss_gb() -> float:
     """High-water mark of this process's resident memory, GB."""
     with open("/proc/self/status") as f:
@@ -102,6 +113,7 @@ def run_case(args: argparse.Namespace) -> dict:
     """Child process: time one (model, precision) case and return its figures."""
     import torch
 
+    set_threads(args.threads)
     torch.manual_seed(0)
     name, precision = args.case.split(":")
     model = build(name, args.size, args.checkpoint)
@@ -142,6 +154,50 @@ def run_case(args: argparse.Namespace) -> dict:
     }
 
 
+def run_compare(args: argparse.Namespace) -> dict:
+    """Child process: the double prong (fp32, bf16) and its four-gate copy, interleaved.
+
+    One warm-up each, then ``--compare-rounds`` rounds of one fwd+bwd per variant, so that a
+    burst of load from other processes hits every variant of a round alike.
+    """
+    import statistics
+
+    import torch
+
+    from dpocc.models.reference import separate_gate_double_prong
+
+    set_threads(args.threads)
+    torch.manual_seed(0)
+    fused = build("double_prong", args.size, args.checkpoint)
+    separate = separate_gate_double_prong(fused)
+    b, t, s = args.batch, args.frames, args.size
+    raw = torch.rand(b, t, 2, s, s)
+    masses = raw / raw.sum(dim=2, keepdim=True).clamp_min(1.0)
+    mask = torch.rand(b, t, s, s) < 0.05
+    variants = {
+        "double_prong bf16": (fused, True),
+        "double_prong fp32": (fused, False),
+        "double_prong_4gate fp32": (separate, False),
+    }
+
+    def once(model, bf16):
+        start = time.perf_counter()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = (model(masses, mask).masses.float() - masses).abs().mean()
+        loss.backward()
+        model.zero_grad(set_to_none=True)
+        return time.perf_counter() - start
+
+    for model, bf16 in variants.values():
+        once(model, bf16)
+    rounds = [{k: once(*v) for k, v in variants.items()} for _ in range(args.compare_rounds)]
+    ref = "double_prong_4gate fp32"
+    others = [k for k in variants if k != ref]
+    median = {k: statistics.median(r[ref] / r[k] for r in rounds) for k in others}
+    fastest = {k: min(r[ref] for r in rounds) / min(r[k] for r in rounds) for k in others}
+    return {"rounds": rounds, "median_ratio": median, "fastest_ratio": fastest}
+
+
 def spawn(case: str, args: argparse.Namespace) -> dict:
     cmd = [
         sys.executable,
@@ -160,6 +216,10 @@ def spawn(case: str, args: argparse.Namespace) -> dict:
         args.warmup,
         "--repeats",
         str(args.rnn_repeats if case.split(":")[0] in RECURRENT else args.repeats),
+        "--compare-rounds",
+        str(args.compare_rounds),
+        "--threads",
+        str(args.threads),
     ]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
@@ -195,16 +255,28 @@ def main() -> None:
     parser.add_argument(
         "--rnn-repeats", type=int, default=1, help="timed iterations per PredRNN++ / MIM case"
     )
+    parser.add_argument(
+        "--compare-rounds",
+        type=int,
+        default=3,
+        help="rounds of the interleaved double prong vs four-gate comparison (0: skip)",
+    )
+    parser.add_argument(
+        "--compare-only", action="store_true", help="run only the interleaved comparison"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=0, help="CPU threads per case (0: torch's default)"
+    )
     parser.add_argument("--case", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.case:
-        print(json.dumps(run_case(args)))
+        print(json.dumps(run_compare(args) if args.case == "compare" else run_case(args)))
         return
 
     print(
         f"batch {args.batch} x {args.frames} x 2 x {args.size} x {args.size}, teacher forcing, "
         f"checkpoint={args.checkpoint}, {args.warmup} warm-up, fastest of {args.repeats} runs "
-        f"({args.rnn_repeats} for PredRNN++/MIM), CPU threads: torch default"
+        f"({args.rnn_repeats} for PredRNN++/MIM), CPU threads: {args.threads or 'torch default'}"
     )
     header = (
         f"{'model':20s} {'precision':9s} {'params':>10s} {'fwd s':>8s} {'fwd+bwd s':>10s} "
@@ -213,7 +285,7 @@ def main() -> None:
     print(header)
     print("-" * len(header))
     results: dict[tuple[str, str], dict] = {}
-    for name in args.models:
+    for name in [] if args.compare_only else args.models:
         for precision in args.precisions:
             if precision != "fp32" and name in FP32_ONLY:
                 continue
@@ -252,6 +324,23 @@ def main() -> None:
             "double_prong fp32: channels-last vs NCHW: "
             f"{fb('double_prong_nchw', 'fp32') / fb('double_prong', 'fp32'):.2f}x"
         )
+    if args.compare_rounds > 0 and {"double_prong", "double_prong_4gate"} <= set(args.models):
+        r = spawn("compare", args)
+        print()
+        if "error" in r:
+            print(f"interleaved comparison failed: {r['error']}")
+        else:
+            print(
+                f"interleaved in one process, fwd+bwd s per round ({args.compare_rounds} rounds):"
+            )
+            for key in r["rounds"][0]:
+                times = " ".join(f"{rd[key]:.2f}" for rd in r["rounds"])
+                print(f"  {key:24s} {times}")
+            for key, ratio in r["median_ratio"].items():
+                print(
+                    f"  double_prong_4gate fp32 / {key}: fastest / fastest "
+                    f"{r['fastest_ratio'][key]:.2f}x, median of rounds {ratio:.2f}x"
+                )
     for precision in args.precisions:
         r = results.get(("mim", precision))
         if r and "error" not in r:
