@@ -295,8 +295,8 @@ class OccupancyForecaster(L.LightningModule):
     def on_fit_start(self) -> None:
         log_hp = getattr(self.logger, "log_hyperparams", None)
         if log_hp is not None and hasattr(self.logger, "experiment"):
-            placeholders = {f"hp/val_{n}": float("nan") for n in METRIC_NAMES}
-            placeholders.update({f"hp/test_{n}": float("nan") for n in METRIC_NAMES})
+            initial_hp_metrics = {f"hp/val_{n}": float("nan") for n in METRIC_NAMES}
+            initial_hp_metrics.update({f"hp/test_{n}": float("nan") for n in METRIC_NAMES})
             params = {
                 "model": type(self.net).__name__,
                 "parameters": sum(p.numel() for p in self.net.parameters()),
@@ -306,4 +306,4 @@ class OccupancyForecaster(L.LightningModule):
                 "sequence_length": self.sequence_length,
             }
             params.update({k: v for k, v in self.hparams.items() if k not in params})
-            log_hp(params, placeholders)
+            log_hp(params, initial_hp_metrics)
