@@ -196,12 +196,11 @@ def build(cfg: DictConfig) -> tuple[OccupancyDataModule, OccupancyForecaster, L.
 
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Validate, train, test and write ``metrics.json``; return its content."""
-    validate_config(cfg)  # before the run directory is created
+    L.seed_everything(int(cfg.seed), workers=True)
+    datamodule, module, trainer = build(cfg)  # validates the config first
     run_dir = Path(str(cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    L.seed_everything(int(cfg.seed), workers=True)
-    datamodule, module, trainer = build(cfg)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     ckpt_cb = trainer.checkpoint_callback
     best = getattr(ckpt_cb, "best_model_path", "") or None
