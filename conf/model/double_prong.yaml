@@ -17,3 +17,7 @@ normalize: false
 channels_last: true               # execution only: NHWC convolutions, same function
 return_errors: true               # PredNet error units in Prediction.errors
 checkpoint: false                 # execution only: per-step activation checkpointing
+# Output head: residual (default) corrects the log-masses of the latest frame and starts as
+# persistence, never stuck at zero gradient; paper is the authors' relu/clip projection of the raw
+# output, kept for comparison (docs/models.md, "Output head").
+output: residual

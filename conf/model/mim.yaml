@@ -12,3 +12,7 @@ channels_last: true               # execution only: NHWC convolutions, same func
 # Execution only: recompute each step in the backward pass; keeps the batch-4 CPU peak well under
 # 12 GB (a public port needs 22 GB, SPEC section 5; docs/models.md, "Memory").
 checkpoint: true
+# Output head: residual (default) corrects the log-masses of the latest frame and starts as
+# persistence, never stuck at zero gradient; paper is the authors' relu/clip projection of the raw
+# output, kept for comparison (docs/models.md, "Output head").
+output: residual

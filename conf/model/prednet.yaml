@@ -10,3 +10,7 @@ kernel_size: 3                    # SPEC section 5: all convolutions 3x3
 channels_last: true               # execution only: NHWC convolutions, same function
 return_errors: true
 checkpoint: false
+# Output head: residual (default) corrects the log-masses of the latest frame and starts as
+# persistence, never stuck at zero gradient; paper is the authors' relu/clip projection of the raw
+# output, kept for comparison (docs/models.md, "Output head").
+output: residual

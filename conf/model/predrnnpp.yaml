@@ -9,3 +9,7 @@ channels_last: true               # execution only: NHWC convolutions, same func
 # Execution only: recompute each step in the backward pass. At batch 4 x 20 x 128 x 128 the stored
 # activations of a full-resolution PredRNN++ exceed 10 GB (docs/models.md, "Memory").
 checkpoint: true
+# Output head: residual (default) corrects the log-masses of the latest frame and starts as
+# persistence, never stuck at zero gradient; paper is the authors' relu/clip projection of the raw
+# output, kept for comparison (docs/models.md, "Output head").
+output: residual

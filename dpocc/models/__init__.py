@@ -9,9 +9,11 @@ Output index ``t`` is the estimate of frame ``t`` from frames ``< t``. See ``doc
 """
 
 from dpocc.models.base import (
+    OUTPUTS,
     Forecaster,
     Prediction,
     compute_dtype,
+    residual_masses,
     valid_masses,
 )
 from dpocc.models.double_prong import DoubleProng
@@ -21,6 +23,7 @@ from dpocc.models.predrnnpp import PredRNNpp
 
 __all__ = [
     "MIM",
+    "OUTPUTS",
     "DoubleProng",
     "Forecaster",
     "PredNet",
@@ -28,5 +31,6 @@ __all__ = [
     "Prediction",
     "compute_dtype",
     "hard_sigmoid",
+    "residual_masses",
     "valid_masses",
 ]

@@ -22,11 +22,34 @@ from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint as _checkpoint
 
 __all__ = [
+    "OUTPUTS",
+    "RESIDUAL_FLOOR",
     "Forecaster",
     "Prediction",
+    "check_output",
     "compute_dtype",
+    "output_masses",
+    "residual_masses",
     "valid_masses",
 ]
+
+OUTPUTS = ("residual", "paper")
+"""The output heads of every network (``model.output``):
+
+* ``residual`` (default): the network's two raw output channels are corrections of the log-masses
+  of the latest frame it has (:func:`residual_masses`); the output convolution starts at zero,
+  so an untrained network predicts persistence. Always a valid mass, and differentiable
+  everywhere.
+* ``paper``: the raw outputs are the masses themselves, projected by :func:`valid_masses`
+  (relu and clip, the PredNet authors' layer-0 activation). Its gradient is zero wherever a raw
+  output leaves ``[0, 1]``; a network whose outputs all fall below 0 stops learning for good
+  (docs/models.md, "Output head").
+"""
+
+RESIDUAL_FLOOR = 1e-2
+"""Mass added to each of m(O), m(F), m(Theta) of the base frame before its logarithm in
+:func:`residual_masses`: bounds the logits (a base mass of 0 gives log(0.01) = -4.6), so a
+correction of a few units can still move any cell to any mass."""
 
 
 @dataclass
@@ -68,6 +91,47 @@ def valid_masses(raw: Tensor) -> Tensor:
     """
     m = raw.clamp(0.0, 1.0)
     return m / m.sum(dim=-3, keepdim=True).clamp_min(1.0)
+
+
+def residual_masses(delta: Tensor, base: Tensor, floor: float = RESIDUAL_FLOOR) -> Tensor:
+    """Masses from corrections of the log-masses of a base frame.
+
+    With ``b = (m(O), m(F), m(Theta))`` of ``base`` (``m(Theta) = 1 - m(O) - m(F)``), the result
+    is ``softmax(log(b + floor) + (delta_O, delta_F, 0))`` over the three focal sets, returned as
+    ``(m(O), m(F))``. ``delta = 0`` gives ``(b + floor) / (1 + 3 floor)``: the base frame, pulled
+    slightly towards the vacuous mass. The result is a valid mass for any ``delta``, and its
+    gradient with respect to ``delta`` is nowhere zero (``d m(A) / d delta_A = m(A) (1 - m(A))``;
+    in float32 it rounds to zero only once one logit leads the others by more than about 16).
+
+    Args:
+        delta: ``(..., 2, H, W)`` raw network outputs (any real values).
+        base: ``(..., 2, H, W)`` valid masses of the latest frame the network has seen (its
+            input or, when extrapolating, its own previous prediction).
+        floor: see :data:`RESIDUAL_FLOOR`.
+
+    Returns:
+        ``(..., 2, H, W)`` valid masses in ``delta``'s dtype (computed in at least float32).
+    """
+    work = torch.promote_types(delta.dtype, torch.float32)
+    b = base.to(work).clamp(0.0, 1.0)
+    theta = (1.0 - b.sum(dim=-3, keepdim=True)).clamp_min(0.0)
+    logits = torch.cat([torch.log(b + floor) + delta.to(work), torch.log(theta + floor)], dim=-3)
+    return torch.softmax(logits, dim=-3).narrow(-3, 0, 2).to(delta.dtype)
+
+
+def check_output(value: object, owner: str) -> str:
+    """Return ``value`` if it names an output head (:data:`OUTPUTS`), else raise naming it."""
+    if value not in OUTPUTS:
+        raise ValueError(f"{owner}: output must be one of {list(OUTPUTS)}, got {value!r}")
+    return str(value)
+
+
+def output_masses(raw: Tensor, base: Tensor, output: str) -> Tensor:
+    """The output head: :func:`residual_masses` of ``raw`` over ``base``, or
+    :func:`valid_masses` of ``raw`` for ``output="paper"``. Shapes ``(..., 2, H, W)``."""
+    if output == "residual":
+        return residual_masses(raw, base)
+    return valid_masses(raw)
 
 
 def compute_dtype(x: Tensor) -> torch.dtype:

@@ -45,7 +45,9 @@ class DoubleProng(Forecaster):
         kernel_size: filter size of every convolution (3).
         normalize: default of :meth:`forward`'s ``normalize``: False (training) returns the
             unnormalized fusion.
-        channels_last, return_errors, checkpoint: passed to both prongs (see :class:`PredNet`).
+        channels_last, return_errors, checkpoint, output: passed to both prongs (see
+            :class:`PredNet`). With the default residual head each prong starts by repeating
+            its own latest input, so the untrained fusion is persistence of the full eOGM.
 
     Attributes:
         static_prong, dynamic_prong: the two :class:`PredNet` s.
@@ -69,6 +71,7 @@ class DoubleProng(Forecaster):
         channels_last: bool = True,
         return_errors: bool = True,
         checkpoint: bool = False,
+        output: str = "residual",
     ) -> None:
         super().__init__()
         common = {
@@ -76,6 +79,7 @@ class DoubleProng(Forecaster):
             "channels_last": channels_last,
             "return_errors": return_errors,
             "checkpoint": checkpoint,
+            "output": output,
         }
         self.static_prong = PredNet(
             static_stack_sizes, static_r_stack_sizes, static_dilation, **common

@@ -165,6 +165,8 @@ class MIM(RecurrentForecaster):
         kernel_size: filter size (3).
         channels_last: NHWC convolutions (same result).
         checkpoint: recompute each step in the backward pass (much less memory).
+        output: the output head, ``"residual"`` (default) or ``"paper"``
+            (:class:`~dpocc.models.recurrent.RecurrentForecaster`).
 
     ``forward(masses (B, T, 2, height, width), mask=None, *, extrap_start=None) -> Prediction``.
     """
@@ -178,6 +180,7 @@ class MIM(RecurrentForecaster):
         kernel_size: int = 3,
         channels_last: bool = True,
         checkpoint: bool = False,
+        output: str = "residual",
     ) -> None:
         super().__init__()
         name = type(self).__name__
@@ -194,6 +197,7 @@ class MIM(RecurrentForecaster):
             MIMBlock(nh, nh, k, self.height, self.width) for _ in range(self.n_layers - 1)
         )
         self.readout = nn.Conv2d(nh, 2, 1)
+        self.set_output(output)
 
     def forward(
         self, masses: Tensor, mask: Tensor | None = None, *, extrap_start: int | None = None

@@ -10,10 +10,18 @@ channels each) and an error ``E_l`` (``2 * S_l`` channels); layer ``l`` works on
    one convolution gives the four gate pre-activations ``[i, f, o, g]`` at once; ``i, f, o`` use
    Keras' ``hard_sigmoid(x) = clip(0.2 x + 0.5, 0, 1)``, ``g`` uses ``tanh``;
    ``C = f * C + i * g`` and ``R = o * tanh(C)``.
-2. Bottom-up, ``l = 0 .. L-1``: ``Ahat_l = relu(conv(R_l))``; at layer 0 the prediction goes
-   through :func:`~dpocc.models.base.valid_masses` (relu, clip at 1 as Keras' ``pixel_max``, then
-   the division that keeps ``m(O) + m(F) <= 1``); ``E_l = concat(relu(Ahat_l - A_l),
-   relu(A_l - Ahat_l))``; ``A_{l+1} = maxpool2(relu(conv(E_l)))``, with ``A_0`` the input frame.
+2. Bottom-up, ``l = 0 .. L-1``: ``Ahat_l = relu(conv(R_l))`` for ``l > 0``; at layer 0 the
+   convolution's two channels go through the output head (``output``, see below);
+   ``E_l = concat(relu(Ahat_l - A_l), relu(A_l - Ahat_l))``;
+   ``A_{l+1} = maxpool2(relu(conv(E_l)))``, with ``A_0`` the input frame.
+
+Output head. ``output="residual"`` (default): ``Ahat_0`` is
+:func:`~dpocc.models.base.residual_masses` of the layer-0 convolution over the latest frame the
+network has: the true frame ``t - 1`` or, when extrapolating, its own output ``t - 1``; that
+convolution starts at zero, so the untrained network predicts persistence.
+``output="paper"``: :func:`~dpocc.models.base.valid_masses` of the convolution (relu, clip at 1
+as Keras' ``pixel_max``, then the division that keeps ``m(O) + m(F) <= 1``), the authors'
+formulation, whose gradient vanishes once every output is negative (docs/models.md).
 
 Every convolution is ``k x k`` (3 by default), "same" padding, with bias; all states start at 0.
 
@@ -45,7 +53,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from dpocc.models.base import Forecaster, Prediction, compute_dtype, valid_masses
+from dpocc.models.base import Forecaster, Prediction, check_output, compute_dtype, output_masses
 
 __all__ = ["PredNet", "hard_sigmoid", "normalize_layer_ints"]
 
@@ -93,6 +101,7 @@ class PredNet(Forecaster):
         return_errors: return the per-layer error units in :attr:`Prediction.errors`.
         checkpoint: recompute each time step in the backward pass instead of storing its
             activations (less memory, about one more forward pass of compute).
+        output: the output head, ``"residual"`` or ``"paper"`` (module docstring).
 
     ``forward(masses, mask=None, *, extrap_start=None)`` takes ``masses (B, T, 2, H, W)`` with
     ``H`` and ``W`` divisible by ``2**(L - 1)``; ``mask`` is ignored. It returns
@@ -114,9 +123,11 @@ class PredNet(Forecaster):
         channels_last: bool = True,
         return_errors: bool = True,
         checkpoint: bool = False,
+        output: str = "residual",
     ) -> None:
         super().__init__()
         name = type(self).__name__
+        self.output = check_output(output, name)
         stack = tuple(stack_sizes)
         n = len(stack)
         if n < 1:
@@ -160,6 +171,9 @@ class PredNet(Forecaster):
             self.ahat.append(conv(r_stack[layer], stack[layer], dil[layer]))
             if layer < n - 1:
                 self.target.append(conv(2 * stack[layer], stack[layer + 1], dil[layer]))
+        if self.output == "residual":
+            nn.init.zeros_(self.ahat[0].weight)
+            nn.init.zeros_(self.ahat[0].bias)
 
     # ---------------------------------------------------------------------------------------
     def _zero_states(
@@ -179,8 +193,9 @@ class PredNet(Forecaster):
                 states.append(zero.zero_())
         return r, c, e
 
-    def _step(self, a: Tensor, *state: Tensor) -> tuple[Tensor, ...]:
-        """One time step. ``state`` is ``r_0..r_{L-1}, c_0.., e_0..``; returns
+    def _step(self, a: Tensor, base: Tensor, *state: Tensor) -> tuple[Tensor, ...]:
+        """One time step. ``a`` is the target frame, ``base`` the latest frame estimate before
+        it (the residual head's base), ``state`` is ``r_0..r_{L-1}, c_0.., e_0..``; returns
         ``(frame_prediction, r.., c.., e..)``."""
         n = self.n_layers
         r_prev, c_prev, e_prev = state[:n], state[n : 2 * n], state[2 * n :]
@@ -206,7 +221,7 @@ class PredNet(Forecaster):
         for layer in range(n):
             ahat = self.ahat[layer](r[layer])
             if layer == 0:
-                ahat = valid_masses(ahat)
+                ahat = output_masses(ahat, base, self.output)
                 frame = ahat
             else:
                 ahat = F.relu(ahat)
@@ -228,13 +243,15 @@ class PredNet(Forecaster):
         state: tuple[Tensor, ...] = (*r, *c, *e)
         n = self.n_layers
         previous = torch.zeros_like(frames[:, 0], memory_format=fmt)
+        latest = previous  # the latest estimate of frame t - 1: the residual head's base
         predictions: list[Tensor] = []
         errors: list[list[Tensor]] = [[] for _ in range(n)]
         for t in range(t_len):
             extrapolating = extrap_start is not None and t >= extrap_start
             a = previous if extrapolating else frames[:, t].contiguous(memory_format=fmt)
-            out = self.run_step(self._step, self.checkpoint, a, *state)
+            out = self.run_step(self._step, self.checkpoint, a, latest, *state)
             previous, state = out[0], out[1:]
+            latest = previous if extrapolating else a
             predictions.append(previous)
             if self.return_errors:
                 for layer in range(n):

@@ -93,6 +93,8 @@ class PredRNNpp(RecurrentForecaster):
         kernel_size: filter size (5).
         channels_last: NHWC convolutions (faster on CPU; same result).
         checkpoint: recompute each step in the backward pass (less memory).
+        output: the output head, ``"residual"`` (default) or ``"paper"``
+            (:class:`~dpocc.models.recurrent.RecurrentForecaster`).
 
     ``forward(masses (B, T, 2, H, W), mask=None, *, extrap_start=None) -> Prediction``.
     """
@@ -104,6 +106,7 @@ class PredRNNpp(RecurrentForecaster):
         kernel_size: int = 5,
         channels_last: bool = True,
         checkpoint: bool = False,
+        output: str = "residual",
     ) -> None:
         super().__init__()
         name = type(self).__name__
@@ -118,6 +121,7 @@ class PredRNNpp(RecurrentForecaster):
         )
         self.ghu = GradientHighwayUnit(nh, nh, k) if self.n_layers > 1 else None
         self.readout = nn.Conv2d(nh, 2, 1)
+        self.set_output(output)
 
     def initial_state(
         self, b: int, h: int, w: int, dtype: torch.dtype, device: torch.device

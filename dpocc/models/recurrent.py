@@ -18,7 +18,7 @@ import abc
 import torch
 from torch import Tensor, nn
 
-from dpocc.models.base import Forecaster, Prediction, compute_dtype, valid_masses
+from dpocc.models.base import Forecaster, Prediction, check_output, compute_dtype, output_masses
 
 __all__ = ["RecurrentForecaster", "conv2d"]
 
@@ -44,14 +44,28 @@ def check_positive_int(value: object, field: str, owner: str, odd: bool = False)
 class RecurrentForecaster(Forecaster):
     """Base of the frame-in, frame-out recurrent baselines.
 
-    Subclasses define :meth:`initial_state` and :meth:`step`, and set ``self.readout`` (a
+    Subclasses define :meth:`initial_state` and :meth:`step`, set ``self.readout`` (a
     convolution from the top hidden state to the 2 mass channels), ``self.channels_last`` and
-    ``self.checkpoint``.
+    ``self.checkpoint``, and call :meth:`set_output`.
+
+    The output head (:data:`dpocc.models.base.OUTPUTS`) maps the readout to masses: with
+    ``"residual"`` (default) the readout corrects the log-masses of the step's input frame (the
+    frame ``t - 1``, or the previous output when extrapolating) and starts at zero, so the
+    untrained network predicts persistence; ``"paper"`` projects the readout itself with
+    :func:`~dpocc.models.base.valid_masses`.
     """
 
-    readout: nn.Module
+    readout: nn.Conv2d
     channels_last: bool
     checkpoint: bool
+    output: str
+
+    def set_output(self, output: str) -> None:
+        """Choose the output head; the residual head's readout starts at zero."""
+        self.output = check_output(output, type(self).__name__)
+        if self.output == "residual":
+            nn.init.zeros_(self.readout.weight)
+            nn.init.zeros_(self.readout.bias)
 
     @abc.abstractmethod
     def initial_state(
@@ -70,7 +84,7 @@ class RecurrentForecaster(Forecaster):
 
     def _step_and_read(self, frame: Tensor, *state: Tensor) -> tuple[Tensor, ...]:
         out = self.step(frame, *state)
-        return (valid_masses(self.readout(out[0])), *out[1:])
+        return (output_masses(self.readout(out[0]), frame, self.output), *out[1:])
 
     def forward(
         self, masses: Tensor, mask: Tensor | None = None, *, extrap_start: int | None = None

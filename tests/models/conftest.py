@@ -42,10 +42,12 @@ def _small(name: str, **kw):
 def _lively(model: torch.nn.Module) -> torch.nn.Module:
     """Give a randomly initialized model non-trivial outputs.
 
-    With default initialization the output convolution often sits below 0 everywhere, so
-    ``valid_masses`` maps every cell to 0 and nothing could be seen to depend on anything. A
-    positive output bias puts the predictions inside (0, 1), and random peephole weights make
-    MIM's per-pixel paths take part.
+    With the paper's output head and default initialization the output convolution often sits
+    below 0 everywhere, so ``valid_masses`` maps every cell to 0 and nothing could be seen to
+    depend on anything; the residual head's output convolution starts at zero, so its output
+    does not depend on the states. Random output weights and a positive output bias make the
+    predictions depend on everything, and random peephole weights make MIM's per-pixel paths
+    take part.
     """
     gen = torch.Generator().manual_seed(1)
     with torch.no_grad():
@@ -53,6 +55,9 @@ def _lively(model: torch.nn.Module) -> torch.nn.Module:
         if isinstance(model, DoubleProng):
             prongs = [model.static_prong, model.dynamic_prong]
         for m in prongs:
+            head = m.ahat[0] if isinstance(m, PredNet) else m.readout
+            if not head.weight.any():  # the residual head starts at zero: persistence
+                head.weight.copy_(0.3 * torch.randn(head.weight.shape, generator=gen))
             if isinstance(m, PredNet):
                 m.ahat[0].bias.fill_(0.3)
             elif isinstance(m, RecurrentForecaster):

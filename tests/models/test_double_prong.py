@@ -75,7 +75,7 @@ def _make_vacuous(prong):
 @pytest.mark.parametrize("normalize", [False, True])
 @pytest.mark.parametrize("vacuous", ["dynamic", "static"])
 def test_vacuous_prong_leaves_the_other_prongs_prediction(small_model, inputs, normalize, vacuous):
-    model = small_model("double_prong", normalize=normalize)
+    model = small_model("double_prong", normalize=normalize, output="paper")
     _make_vacuous(getattr(model, f"{vacuous}_prong"))
     masses, mask = inputs(t=4)
     with torch.no_grad():

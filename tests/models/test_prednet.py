@@ -20,7 +20,7 @@ def test_hard_sigmoid_is_keras_not_torch():
 
 def _one_layer_by_hand():
     """A 1-layer PredNet with 1x1 kernels, zero gate weights and chosen biases."""
-    model = PredNet(stack_sizes=(2,), kernel_size=1, channels_last=False)
+    model = PredNet(stack_sizes=(2,), kernel_size=1, channels_last=False, output="paper")
     with torch.no_grad():
         for p in model.parameters():
             p.zero_()
@@ -78,7 +78,7 @@ def test_extrapolation_uses_previous_prediction_as_target(inputs):
 @pytest.mark.parametrize("extrap_start", [None, 2])
 def test_fused_gates_match_four_convolutions(stack, dilation, extrap_start, inputs):
     torch.manual_seed(0)
-    fused = PredNet(stack_sizes=stack, dilation=dilation)
+    fused = PredNet(stack_sizes=stack, dilation=dilation, output="paper")  # the reference's head
     with torch.no_grad():
         fused.ahat[0].bias.fill_(0.3)
     ref = SeparateGatePredNet.from_fused(fused)
@@ -121,7 +121,8 @@ def test_dilation_widens_the_receptive_field():
         r1 = torch.randn(1, 3, 8, 8, requires_grad=True)
         fine, coarse = torch.zeros(1, 2, 16, 16), torch.zeros(1, 3, 8, 8)
         state = (fine, r1, fine, coarse, torch.zeros(1, 4, 16, 16), torch.zeros(1, 6, 8, 8))
-        out = model._step(torch.zeros(1, 2, 16, 16), *state)  # (frame, r0, r1, c0, c1, e0, e1)
+        frame = torch.zeros(1, 2, 16, 16)
+        out = model._step(frame, frame, *state)  # (frame, r0, r1, c0, c1, e0, e1)
         (g,) = torch.autograd.grad(out[2][0, :, 4, 4].sum(), r1)
         support = g.abs().sum(dim=(0, 1)) > 0
         assert torch.nonzero(support.any(dim=1)).flatten().tolist() == rows

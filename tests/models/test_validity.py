@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
 from dpocc import evidential
-from dpocc.models import valid_masses
+from dpocc.models import residual_masses, valid_masses
 
 MODELS = ("prednet", "double_prong", "predrnnpp", "mim")
 
@@ -26,6 +28,37 @@ def test_valid_masses_of_anything_is_valid():
     evidential.validate(valid_masses(raw), atol=1e-6)
 
 
+def test_residual_masses_by_hand():
+    floor = 0.01
+    base = torch.tensor([[0.95, 0.0, 0.0, 0.3], [0.0, 0.95, 0.0, 0.5]]).reshape(2, 1, 4)
+    delta = torch.tensor([[0.0, 0.0, 2.0, -1.0], [0.0, 0.0, 0.0, 1.0]]).reshape(2, 1, 4)
+    out = residual_masses(delta, base, floor)
+    expected = []
+    for j in range(4):
+        o, f = base[0, 0, j].item(), base[1, 0, j].item()
+        w = [
+            (o + floor) * math.exp(delta[0, 0, j].item()),
+            (f + floor) * math.exp(delta[1, 0, j].item()),
+            1.0 - o - f + floor,
+        ]
+        expected.append([w[0] / sum(w), w[1] / sum(w)])
+    torch.testing.assert_close(out, torch.tensor(expected).T.reshape(2, 1, 4))
+    # a zero correction is the base pulled towards the vacuous mass by the floor
+    torch.testing.assert_close(out[..., :2], (base[..., :2] + floor) / (1 + 3 * floor))
+
+
+def test_residual_masses_have_gradient_everywhere():
+    gen = torch.Generator().manual_seed(0)
+    delta = (2 * torch.randn(8, 2, 6, 6, generator=gen)).requires_grad_()
+    base = valid_masses(torch.rand(8, 2, 6, 6, generator=gen) * 1.5 - 0.25)
+    out = residual_masses(delta, base)
+    evidential.validate(out.detach(), atol=1e-6)
+    # d m(A) / d delta_A = m(A) (1 - m(A)) > 0 in every cell, whatever the correction
+    for a in (0, 1):
+        (grad,) = torch.autograd.grad(out[:, a].sum(), delta, retain_graph=True)
+        assert bool((grad[:, a] > 0).all())
+
+
 def _scramble(model, scale, seed):
     """Random weights of a large scale, so raw outputs leave [0, 1] in every direction."""
     gen = torch.Generator().manual_seed(seed)
@@ -36,10 +69,11 @@ def _scramble(model, scale, seed):
 
 @pytest.mark.parametrize("name", MODELS)
 @pytest.mark.parametrize("extrap_start", [None, 2])
+@pytest.mark.parametrize("output", ["residual", "paper"])
 def test_predictions_are_valid_for_random_weights_and_inputs(
-    name, extrap_start, small_model, inputs
+    name, extrap_start, output, small_model, inputs
 ):
-    model = small_model(name)
+    model = small_model(name, output=output)
     seen_clipped = seen_interior = False
     for seed, scale in ((0, 0.3), (1, 1.0), (2, 3.0)):
         _scramble(model, scale, seed)
@@ -54,4 +88,7 @@ def test_predictions_are_valid_for_random_weights_and_inputs(
         total = pred.masses.sum(dim=2)
         seen_clipped |= bool((total > 1 - 1e-6).any())
         seen_interior |= bool(((total > 0.01) & (total < 0.99)).any())
-    assert seen_interior and seen_clipped  # both regimes of the projection were exercised
+    if output == "paper":
+        assert seen_interior and seen_clipped  # both regimes of the projection were exercised
+    else:
+        assert seen_interior
