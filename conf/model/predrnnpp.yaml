@@ -1,10 +1,14 @@
-# PredRNN++ baseline (Wang et al. 2018) reduced to 3 layers (paper section IV-B; SPEC section 5:
-# 1.8M parameters in the paper's table). 3 Causal LSTM layers of 32 channels, 5x5 filters, full
-# resolution, GHU between layers 1 and 2: 1,778,594 parameters (-1.2%).
+# PredRNN++ baseline (Wang et al. 2018) reduced to 3 layers (paper section IV-B; 1.8M parameters in
+# the paper's table). 3 Causal LSTM layers of 32 channels, 5x5 filters, full resolution, GHU between
+# layers 1 and 2: 1,632,546 parameters as released (-9.3%), 1,778,594 with the printed equations
+# (-1.2%). Demo size (hidden 12, 3x3): 84,926 released, 91,310 printed.
 _target_: dpocc.models.PredRNNpp
 n_layers: 3                       # paper: baselines reduced to 3 layers
 hidden_channels: 32               # SPEC section 5
 kernel_size: 5                    # SPEC section 5
+# released: the authors' released equations (output gate reads H_{t-1}, g' does not read M, 1x1
+# convolution over [C, M]); paper: the printed equations. docs/models.md, "PredRNN++".
+variant: released
 channels_last: true               # execution only: NHWC convolutions, same function
 # Execution only: recompute each step in the backward pass. At batch 4 x 20 x 128 x 128 the stored
 # activations of a full-resolution PredRNN++ exceed 10 GB (docs/models.md, "Memory").
