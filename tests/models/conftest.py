@@ -26,6 +26,8 @@ def _one_thread():
 
 
 def _small(name: str, **kw):
+    if name.endswith("_paper"):  # "predrnnpp_paper", "mim_paper": the printed-equation variants
+        name, kw = name.removesuffix("_paper"), {"variant": "paper", **kw}
     if name == "prednet":
         return PredNet(stack_sizes=(2, 4, 6), **kw)
     if name == "double_prong":

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-MODELS = ("prednet", "double_prong", "predrnnpp", "mim")
+MODELS = ("prednet", "double_prong", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper")
 T = 5
 
 

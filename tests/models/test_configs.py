@@ -14,7 +14,11 @@ CONF = Path(__file__).resolve().parents[2] / "conf" / "model"
 
 # paper table (SPEC section 7): parameters x 1e6
 PAPER = {"double_prong": 1.8, "prednet": 1.2, "predrnnpp": 1.8, "mim": 6.8}
-EXACT = {"double_prong": 1_878_716, "prednet": 1_232_158, "predrnnpp": 1_778_594, "mim": 6_938_914}
+EXACT = {"double_prong": 1_878_716, "prednet": 1_232_158, "predrnnpp": 1_632_546, "mim": 6_873_570}
+# The configs' option variant=paper (the printed equations of PredRNN++ and MIM).
+EXACT_PAPER = {"predrnnpp": 1_778_594, "mim": 6_938_914}
+# Within 5% of the paper's table, but the released PredRNN++ (1x1 W_1x1): 9.3% under its 1.8M.
+TOLERANCE = {"predrnnpp": 0.10}
 CLASSES = {"double_prong": DoubleProng, "prednet": PredNet, "predrnnpp": PredRNNpp, "mim": MIM}
 
 
@@ -29,11 +33,17 @@ def test_config_instantiates_the_paper_size_model(name):
     assert isinstance(model, CLASSES[name]) and isinstance(model, Forecaster)
     n = _count(model)
     assert n == EXACT[name]
-    assert abs(n - PAPER[name] * 1e6) <= 0.05 * PAPER[name] * 1e6
+    assert abs(n - PAPER[name] * 1e6) <= TOLERANCE.get(name, 0.05) * PAPER[name] * 1e6
+    if name in EXACT_PAPER:
+        cfg.variant = "paper"
+        n = _count(hydra.utils.instantiate(cfg))
+        assert n == EXACT_PAPER[name]
+        assert abs(n - PAPER[name] * 1e6) <= 0.05 * PAPER[name] * 1e6
 
 
 def test_counts_follow_from_the_layer_formulas():
-    """Independent counts from the equations in each module's docstring."""
+    """Independent counts from the printed equations in each module's docstring (the released
+    ones: test_variants.py)."""
     nh, k = 32, 5
     causal = lambda c_in: (  # noqa: E731
         2 * ((c_in + 2 * nh) * k * k * 3 * nh + 3 * nh)  # W1, W2
@@ -42,7 +52,7 @@ def test_counts_follow_from_the_layer_formulas():
         + (2 * nh * k * k * nh + nh)  # W5
     )
     ghu = 2 * nh * k * k * 2 * nh + 2 * nh
-    assert _count(PredRNNpp()) == causal(2) + 2 * causal(nh) + ghu + (nh * 2 + 2)
+    assert _count(PredRNNpp(variant="paper")) == causal(2) + 2 * causal(nh) + ghu + (nh * 2 + 2)
 
     k, hw = 3, 128 * 128
     st_lstm = (
@@ -58,8 +68,9 @@ def test_counts_follow_from_the_layer_formulas():
         + 2 * nh * k * k * nh + nh
         + 2 * nh * nh + nh
     )  # fmt: skip
-    assert _count(MIM()) == st_lstm + 2 * block + (nh * 2 + 2)
-    assert 12 * nh * hw / _count(MIM()) > 0.9  # the per-pixel peepholes dominate
+    assert _count(MIM(variant="paper")) == st_lstm + 2 * block + (nh * 2 + 2)
+    for variant in ("paper", "released"):  # the per-pixel peepholes dominate
+        assert 12 * nh * hw / _count(MIM(variant=variant)) > 0.9
 
 
 def test_prednet_alternative_size_of_the_spec():

@@ -7,7 +7,7 @@ import torch
 
 from dpocc import evidential
 
-MODELS = ("prednet", "double_prong", "predrnnpp", "mim")
+MODELS = ("prednet", "double_prong", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper")
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -50,7 +50,9 @@ def test_checkpointing_computes_the_same_outputs_and_gradients(name, small_model
         torch.testing.assert_close(p.grad, q.grad, msg=n)
 
 
-@pytest.mark.parametrize("name", ["predrnnpp", "mim", "double_prong"])
+@pytest.mark.parametrize(
+    "name", ["predrnnpp", "predrnnpp_paper", "mim", "mim_paper", "double_prong"]
+)
 def test_channels_last_is_the_same_function(name, small_model, inputs):
     a = small_model(name, channels_last=True).double()
     b = small_model(name, channels_last=False).double()

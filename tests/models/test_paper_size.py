@@ -14,9 +14,13 @@ from dpocc import evidential
 CONF = Path(__file__).resolve().parents[2] / "conf" / "model"
 
 
-@pytest.mark.parametrize("name", ["double_prong", "prednet", "predrnnpp", "mim"])
+@pytest.mark.parametrize(
+    "name", ["double_prong", "prednet", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper"]
+)
 def test_paper_config_trains_one_step_on_a_small_grid(name, inputs):
-    cfg = OmegaConf.load(CONF / f"{name}.yaml")
+    cfg = OmegaConf.load(CONF / f"{name.removesuffix('_paper')}.yaml")
+    if name.endswith("_paper"):
+        cfg.variant = "paper"  # the printed equations
     if "height" in cfg:
         cfg.height = cfg.width = 32
     torch.manual_seed(0)

@@ -16,7 +16,7 @@ def _sig(x):
     return 1.0 / (1.0 + math.exp(-x))
 
 
-@pytest.mark.parametrize("name", ["predrnnpp", "mim"])
+@pytest.mark.parametrize("name", ["predrnnpp", "predrnnpp_paper", "mim", "mim_paper"])
 def test_output_zero_is_vacuous_and_output_one_reads_frame_zero(name, small_model, inputs):
     model = small_model(name)
     masses, mask = inputs(t=4)
@@ -28,7 +28,7 @@ def test_output_zero_is_vacuous_and_output_one_reads_frame_zero(name, small_mode
     torch.testing.assert_close(single.masses[0, 1], pred.masses[0, 1])
 
 
-@pytest.mark.parametrize("name", ["predrnnpp", "mim"])
+@pytest.mark.parametrize("name", ["predrnnpp", "predrnnpp_paper", "mim", "mim_paper"])
 def test_states_restart_at_every_call(name, small_model, inputs):
     model = small_model(name)
     masses, mask = inputs(t=4)
@@ -41,7 +41,7 @@ def test_states_restart_at_every_call(name, small_model, inputs):
 
 
 def test_causal_lstm_cell_by_hand():
-    """1x1 kernels, zero weights, chosen biases: the paper's equations on scalars."""
+    """1x1 kernels, zero weights, chosen biases: the printed equations on scalars."""
     cell = CausalLSTMCell(in_channels=1, hidden=1, kernel_size=1)
     with torch.no_grad():
         for p in cell.parameters():
@@ -93,10 +93,11 @@ def test_peephole_module_by_hand():
         assert out[0, 0, 0, px].item() == pytest.approx(o * math.tanh(q1), abs=1e-6)
 
 
-def test_mim_blocks_see_hidden_state_differences(small_model, inputs):
-    """MIM-N reads H^{l-1}_t - H^{l-1}_{t-1}: with its input convolution zeroed on that part,
-    the non-stationary path no longer depends on the lower layer's changes."""
-    model = small_model("mim")
+@pytest.mark.parametrize("name", ["mim", "mim_paper"])
+def test_mim_blocks_see_hidden_state_differences(name, small_model, inputs):
+    """Layer 2's MIM-N reads H^1_t - H^1_{t-1} (printed: from the first step on, against the zero
+    state at the first; released: its first call's output is dropped, see test_variants)."""
+    model = small_model(name)
     block = model.blocks[0]
     calls = []
     original = block.non_stationary.forward
@@ -124,9 +125,10 @@ def test_mim_blocks_see_hidden_state_differences(small_model, inputs):
         torch.testing.assert_close(calls[t], hidden[t] - hidden[t - 1])
 
 
-def test_predrnnpp_memory_zigzags_from_top_to_bottom(small_model, inputs):
+@pytest.mark.parametrize("name", ["predrnnpp", "predrnnpp_paper"])
+def test_predrnnpp_memory_zigzags_from_top_to_bottom(name, small_model, inputs):
     """Layer 1 at step t reads the memory the top layer wrote at step t - 1."""
-    model = small_model("predrnnpp")
+    model = small_model(name)
     seen, written = [], []
     cells = model.cells
 

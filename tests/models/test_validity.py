@@ -8,7 +8,7 @@ import torch
 from dpocc import evidential
 from dpocc.models import valid_masses
 
-MODELS = ("prednet", "double_prong", "predrnnpp", "mim")
+MODELS = ("prednet", "double_prong", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper")
 
 
 def test_valid_masses_by_hand():
