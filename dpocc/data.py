@@ -2,7 +2,8 @@
 
 Each item is one window of ``T`` consecutive frames::
 
-    {"masses": (T, 2, H, W) float32, "mask": (T, H, W) float32, "segment": str, "start": int}
+    {"masses": (T, 2, H, W) float32, "mask": (T, H, W) float32,
+     "poses": (T, 4, 4) float64 world_from_vehicle (m), "segment": str, "start": int}
 
 Training draws ``samples_per_epoch`` windows per epoch (the paper: 2000, SPEC section 6) from the
 training windows with :class:`EpochSampler`, whose order depends only on ``(seed, epoch)``: a run

@@ -74,6 +74,7 @@ def _segment_job(
         arrays.masses,
         arrays.mask,
         timestamps=arrays.timestamps.tolist(),
+        poses=arrays.poses,
         segment_hash=segment_hash,
         settings=settings,
         stats=stats,

@@ -5,6 +5,7 @@ Layout of a dataset directory (written by ``python -m dpocc.generate``)::
     manifest.json                      format, settings, config hash, segments, splits, windows
     segments/<segment>/masses.npy      (F, 2, H, W) float16  m(O), m(F) per frame
     segments/<segment>/mask.npy        (F, H, W) uint8       dynamic mask (0 / 1)
+    segments/<segment>/poses.npy       (F, 4, 4) float64     world_from_vehicle per frame (m)
     segments/<segment>/segment.json    frames, timestamps, per-frame mask sizes, file sizes and
                                        CRC-32 checksums, the settings hash, statistics
 
@@ -61,12 +62,13 @@ __all__ = [
 ]
 
 FORMAT = "dpocc-eogm-shards"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 2 added ``poses.npy`` (the ego poses, for the ego-motion baseline)."""
 MANIFEST_NAME = "manifest.json"
 SEGMENTS_DIR = "segments"
 SEGMENT_RECORD = "segment.json"
 SPLITS = ("train", "val", "test")
-ARRAYS = {"masses": "float16", "mask": "uint8"}
+ARRAYS = {"masses": "float16", "mask": "uint8", "poses": "float64"}
 _TMP_PREFIX = ".tmp-"
 _OLD_PREFIX = ".old-"
 
@@ -190,6 +192,7 @@ def write_segment(
     mask: np.ndarray,
     *,
     timestamps: Sequence[int],
+    poses: np.ndarray,
     segment_hash: str,
     settings: Mapping[str, Any] | None = None,
     stats: Mapping[str, Any] | None = None,
@@ -202,6 +205,7 @@ def write_segment(
         masses: ``(F, 2, H, W)`` float16 masses.
         mask: ``(F, H, W)`` uint8 dynamic masks.
         timestamps: ``F`` frame timestamps, microseconds.
+        poses: ``(F, 4, 4)`` world_from_vehicle of each frame (metres), stored as float64.
         segment_hash: hash of the settings that produced the shards.
         settings: those settings (JSON-ready), kept to explain a mismatch.
         stats: JSON-ready statistics to keep with the segment.
@@ -223,6 +227,12 @@ def write_segment(
         )
     if len(timestamps) != f:
         raise ShardError(f"segment {name!r}: {len(timestamps)} timestamps for {f} frames")
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape != (f, 4, 4) or not np.isfinite(poses).all():
+        raise ShardError(
+            f"segment {name!r}: poses must be {(f, 4, 4)} finite world_from_vehicle matrices, "
+            f"got shape {poses.shape}"
+        )
     seg_root = Path(root) / SEGMENTS_DIR
     seg_root.mkdir(parents=True, exist_ok=True)
     dirname = segment_dir_name(name)
@@ -233,6 +243,7 @@ def write_segment(
         files = {
             "masses": _write_npy(tmp / "masses.npy", masses),
             "mask": _write_npy(tmp / "mask.npy", mask),
+            "poses": _write_npy(tmp / "poses.npy", poses),
         }
         record = {
             "format_version": FORMAT_VERSION,
@@ -485,6 +496,11 @@ def build_manifest(
                 "channels": ["m(O)", "m(F)"],
             },
             "mask": {"dtype": "uint8", "shape": ["frames", "height", "width"]},
+            "poses": {
+                "dtype": "float64",
+                "shape": ["frames", 4, 4],
+                "meaning": "world_from_vehicle, metres",
+            },
         },
         "segment_order": names,
         "segments": segments,
@@ -566,7 +582,9 @@ def load_manifest(root: str | Path) -> dict[str, Any]:
     if man["format_version"] != FORMAT_VERSION:
         raise ShardError(
             f"{path}: format_version {man['format_version']} is not supported (this dpocc reads "
-            f"version {FORMAT_VERSION}); regenerate the dataset"
+            f"version {FORMAT_VERSION}, which stores the ego poses); regenerate the dataset with "
+            f"`python -m dpocc.generate out_dir={root} overwrite=true` and the overrides it was "
+            f"made with"
         )
     for key in ("height", "width", "resolution"):
         if key not in man["grid"]:
@@ -620,7 +638,8 @@ class ShardDataset(Dataset):
             ``{"sequence_length": 20, "grid.height": 128}``.
 
     Items are dicts: ``masses`` float32 ``(T, 2, H, W)``, ``mask`` float32 ``(T, H, W)``,
-    ``segment`` str, ``start`` int (first frame of the window in its segment).
+    ``poses`` float64 ``(T, 4, 4)`` (world_from_vehicle, metres), ``segment`` str, ``start``
+    int (first frame of the window in its segment).
     """
 
     def __init__(
@@ -653,7 +672,7 @@ class ShardDataset(Dataset):
         self.segments = {n: {"name": n, **rec} for n, rec in man["segments"].items()}
         windows = [(str(s), int(t)) for s, t in man["splits"][split]["windows"]]
         self.invalid: dict[str, str] = {}
-        self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._cache: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         if skip_invalid:
             for name in dict.fromkeys(s for s, _ in windows):
                 try:
@@ -668,24 +687,26 @@ class ShardDataset(Dataset):
         state["_cache"] = {}
         return state
 
-    def _open(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+    def _open(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cache = self._cache
         if name not in cache:
             rec = self.segments[name]
             masses = _open_checked(self.root, rec, "masses", self.verify)
             mask = _open_checked(self.root, rec, "mask", self.verify)
+            poses = _open_checked(self.root, rec, "poses", self.verify)
             h, w = self.grid
             if masses.shape[1:] != (2, h, w) or mask.shape[1:] != (h, w):
                 raise ShardError(
                     f"{self.root / rec['dir']}: shards are {masses.shape[2:]} cells, the manifest "
                     f"grid is {(h, w)}"
                 )
-            if masses.shape[0] != rec["frames"] or mask.shape[0] != rec["frames"]:
+            counts = (masses.shape[0], mask.shape[0], poses.shape[0])
+            if any(c != rec["frames"] for c in counts) or poses.shape[1:] != (4, 4):
                 raise ShardError(
-                    f"{self.root / rec['dir']}: shards hold {masses.shape[0]} / {mask.shape[0]} "
-                    f"frames, the manifest records {rec['frames']}"
+                    f"{self.root / rec['dir']}: shards hold {' / '.join(map(str, counts))} "
+                    f"frames (masses / mask / poses), the manifest records {rec['frames']}"
                 )
-            cache[name] = (masses, mask)
+            cache[name] = (masses, mask, poses)
         return cache[name]
 
     def __len__(self) -> int:
@@ -696,11 +717,12 @@ class ShardDataset(Dataset):
         if not -n <= index < n:
             raise IndexError(f"window {index} is outside the {self.split} split ({n} windows)")
         name, start = self.windows[index]
-        masses, mask = self._open(name)
+        masses, mask, poses = self._open(name)
         stop = start + self.sequence_length
         return {
             "masses": torch.from_numpy(np.asarray(masses[start:stop], dtype=np.float32)),
             "mask": torch.from_numpy(np.asarray(mask[start:stop], dtype=np.float32)),
+            "poses": torch.from_numpy(np.array(poses[start:stop], dtype=np.float64)),
             "segment": name,
             "start": start,
         }

@@ -82,6 +82,23 @@ def test_summary_and_invariants(dataset):
                 assert (mask.flatten(1).sum(1) > 0).all()
 
 
+def test_shards_hold_the_frames_ego_poses(dataset):
+    out, _ = dataset
+    src = ToySource(**SOURCE)
+    ds = ShardDataset(out, "val")
+    seen = set()
+    for i in range(len(ds)):
+        item = ds[i]
+        frames = list(src.frames(item["segment"]))
+        want = np.stack([f.world_from_vehicle for f in frames])[item["start"] : item["start"] + 5]
+        assert item["poses"].dtype.is_floating_point and item["poses"].shape == (5, 4, 4)
+        np.testing.assert_array_equal(item["poses"].numpy(), want)
+        seen.add(item["segment"])
+    assert seen  # the check ran
+    moved = np.linalg.norm(want[-1, :3, 3] - want[0, :3, 3])
+    assert moved > 0.1  # the toy ego drives: the poses are not all alike
+
+
 def test_rerun_skips_and_changes_nothing(dataset, tmp_path):
     out, _ = dataset
     before = tree(out)

@@ -44,6 +44,17 @@ def segment_arrays(seed, frames, dynamic_frames):
     return masses, mask
 
 
+def segment_poses(seed, frames):
+    """``(frames, 4, 4)`` poses driving along x with a turning yaw, distinct per segment."""
+    poses = np.tile(np.eye(4), (frames, 1, 1))
+    t = np.arange(frames)
+    yaw = 0.05 * t + seed
+    poses[:, 0, 0], poses[:, 0, 1] = np.cos(yaw), -np.sin(yaw)
+    poses[:, 1, 0], poses[:, 1, 1] = np.sin(yaw), np.cos(yaw)
+    poses[:, 0, 3], poses[:, 1, 3], poses[:, 2, 3] = 1.5 * t + 100 * seed, 0.1 * t, 0.25
+    return poses
+
+
 def make_dataset(root, n=4, frames=12):
     records = []
     arrays = {}
@@ -51,7 +62,8 @@ def make_dataset(root, n=4, frames=12):
         name = f"seg/{i}"  # a name that needs sanitizing
         dyn = range(frames) if i % 2 == 0 else [0, 1, 2, 5, 6, 7, 8, 9]
         masses, mask = segment_arrays(i, frames, dyn)
-        arrays[name] = (masses, mask)
+        poses = segment_poses(i, frames)
+        arrays[name] = (masses, mask, poses)
         records.append(
             write_segment(
                 root,
@@ -59,6 +71,7 @@ def make_dataset(root, n=4, frames=12):
                 masses,
                 mask,
                 timestamps=list(range(frames)),
+                poses=poses,
                 segment_hash="h",
                 settings={"x": 1},
                 stats={"frames": frames},
@@ -119,12 +132,14 @@ def test_roundtrip(tmp_path):
         assert len(ds) == loaded["counts"][split]
         for i in range(len(ds)):
             item = ds[i]
-            masses, mask = arrays[item["segment"]]
+            masses, mask, poses = arrays[item["segment"]]
             s = item["start"]
             assert item["masses"].dtype == torch.float32 and item["masses"].shape == (4, 2, H, W)
             assert item["mask"].dtype == torch.float32 and item["mask"].shape == (4, H, W)
+            assert item["poses"].dtype == torch.float64 and item["poses"].shape == (4, 4, 4)
             np.testing.assert_array_equal(item["masses"].numpy(), masses[s : s + 4])
             np.testing.assert_array_equal(item["mask"].numpy(), mask[s : s + 4])
+            np.testing.assert_array_equal(item["poses"].numpy(), poses[s : s + 4])  # bit-exact
             if split == "train":
                 assert item["mask"].flatten(1).sum(1).min() > 0
     # Train windows of the odd segments stay inside the run [5, 10).
@@ -227,6 +242,31 @@ def test_bad_header_and_mismatching_manifest(tmp_path):
         load_manifest(tmp_path)
 
 
+def test_a_version_1_dataset_is_refused_with_the_command_to_regenerate_it(tmp_path):
+    make_dataset(tmp_path)
+    m = json.loads((tmp_path / MANIFEST_NAME).read_text())
+    m["format_version"] = 1  # what the datasets without poses.npy say
+    (tmp_path / MANIFEST_NAME).write_text(json.dumps(m))
+    for opener in (load_manifest, ShardDataset):
+        with pytest.raises(ShardError) as info:
+            opener(tmp_path)
+        msg = str(info.value)
+        assert "\n" not in msg  # one line
+        assert msg.startswith(f"{tmp_path / MANIFEST_NAME}: format_version 1 is not supported")
+        assert f"python -m dpocc.generate out_dir={tmp_path} overwrite=true" in msg
+
+
+def test_corrupted_poses_are_reported(tmp_path):
+    man, _ = make_dataset(tmp_path)
+    path = tmp_path / man["segments"]["seg/2"]["dir"] / "poses.npy"
+    data = bytearray(path.read_bytes())
+    data[-3] ^= 0x01
+    path.write_bytes(bytes(data))
+    assert set(verify_dataset(tmp_path)) == {"seg/2"}
+    with pytest.raises(ShardError, match=r"poses\.npy: corrupted"):
+        ShardDataset(tmp_path, "train")._open("seg/2")
+
+
 def test_manifest_without_segments(tmp_path):
     man = build_manifest(
         [],
@@ -242,20 +282,24 @@ def test_manifest_without_segments(tmp_path):
 
 def test_write_segment_is_atomic_and_validates(tmp_path):
     masses, mask = segment_arrays(0, 3, [0])
+    kw = {"timestamps": [0, 1, 2], "poses": segment_poses(0, 3), "segment_hash": "h"}
     with pytest.raises(ShardError, match="float16"):
-        write_segment(
-            tmp_path, "a", masses.astype(np.float32), mask, timestamps=[0, 1, 2], segment_hash="h"
-        )
+        write_segment(tmp_path, "a", masses.astype(np.float32), mask, **kw)
     with pytest.raises(ShardError, match="3 timestamps for 2 frames"):
-        write_segment(tmp_path, "a", masses[:2], mask[:2], timestamps=[0, 1, 2], segment_hash="h")
-    rec = write_segment(tmp_path, "a", masses, mask, timestamps=[0, 1, 2], segment_hash="h")
-    again = write_segment(tmp_path, "a", masses, mask, timestamps=[0, 1, 2], segment_hash="h")
+        write_segment(tmp_path, "a", masses[:2], mask[:2], **{**kw, "poses": kw["poses"][:2]})
+    with pytest.raises(ShardError, match=r"poses must be \(3, 4, 4\)"):
+        write_segment(tmp_path, "a", masses, mask, **{**kw, "poses": kw["poses"][:2]})
+    rec = write_segment(tmp_path, "a", masses, mask, **kw)
+    again = write_segment(tmp_path, "a", masses, mask, **kw)
     assert rec == again
+    assert rec["files"]["poses"]["shape"] == [3, 4, 4]
+    assert rec["files"]["poses"]["dtype"] == "float64"
     # Nothing but the finished segment directory is left behind.
     assert sorted(p.name for p in (tmp_path / "segments").iterdir()) == ["a"]
     assert sorted(p.name for p in (tmp_path / "segments" / "a").iterdir()) == [
         "mask.npy",
         "masses.npy",
+        "poses.npy",
         "segment.json",
     ]
 

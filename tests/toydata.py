@@ -12,6 +12,15 @@ TOY_GRID = 16
 TOY_SEQUENCE = 8
 
 
+def toy_pose(segment: int) -> np.ndarray:
+    """``(4, 4)`` world_from_vehicle of the standing ego of toy segment ``segment``."""
+    yaw = 0.3 * segment
+    pose = np.eye(4)
+    pose[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    pose[:3, 3] = [10.0 * segment, 5.0, 0.5]
+    return pose
+
+
 def make_toy_dataset(
     root: Path,
     *,
@@ -23,8 +32,10 @@ def make_toy_dataset(
 ) -> Path:
     """Write eOGM shards of a square moving across a walled, partly unknown area.
 
-    Masses are the measurement values of SPEC section 2 (0.95 occupied / free); the moving square
-    is the dynamic mask. Every frame has a moving object, so every segment is trainable.
+    Masses are the measurement values of the eOGM (0.95 occupied / free); the moving square
+    is the dynamic mask. Every frame has a moving object, so every segment is trainable. The ego
+    stands still (the wall does not move in the grid): every frame of segment ``s`` has the pose
+    :func:`toy_pose` ``(s)``.
     """
     rng = np.random.default_rng(seed)
     records = []
@@ -49,6 +60,7 @@ def make_toy_dataset(
                 masses.astype(np.float16),
                 mask,
                 timestamps=[t * 100_000 for t in range(frames)],
+                poses=np.broadcast_to(toy_pose(s), (frames, 4, 4)),
                 segment_hash="toy",
             )
         )

@@ -149,6 +149,7 @@ class FrameOutput:
         masses: ``(2, H, W)`` float32 fused eOGM with the ego footprint painted.
         mask: ``(H, W)`` bool dynamic mask.
         measurement: ``(2, H, W)`` float32 measurement masses of this frame alone (no ego).
+        world_from_vehicle: ``(4, 4)`` float64 pose of the frame (vehicle -> world, metres).
         stats: counts: points, ground points, occupied / free / mask cells, objects and moving
             objects per type name; the moving track ids and the frame's timestamp.
     """
@@ -156,6 +157,7 @@ class FrameOutput:
     masses: np.ndarray
     mask: np.ndarray
     measurement: np.ndarray
+    world_from_vehicle: np.ndarray
     stats: dict[str, Any]
 
 
@@ -167,12 +169,14 @@ class SegmentArrays:
         masses: ``(F, 2, H, W)`` float16 eOGMs (m(O), m(F)), ``m(O) + m(F) <= 1`` exactly.
         mask: ``(F, H, W)`` uint8 dynamic masks (0 / 1).
         timestamps: ``(F,)`` int64 microseconds.
+        poses: ``(F, 4, 4)`` float64 world_from_vehicle of each frame (metres).
         stats: per-segment totals (see :func:`process_segment`).
     """
 
     masses: np.ndarray
     mask: np.ndarray
     timestamps: np.ndarray
+    poses: np.ndarray
     stats: dict[str, Any]
 
 
@@ -363,7 +367,13 @@ class EogmPipeline:
         out[0][self.ego] = self.config.measurement.ego_mass
         out[1][self.ego] = 0.0
         clock.tick("fusion")
-        return FrameOutput(masses=out, mask=mask, measurement=meas, stats=stats)
+        return FrameOutput(
+            masses=out,
+            mask=mask,
+            measurement=meas,
+            world_from_vehicle=np.array(frame.world_from_vehicle, dtype=np.float64),
+            stats=stats,
+        )
 
     def run(self, frames: Iterable[Frame]) -> Iterator[FrameOutput]:
         """Process a whole segment in order (the filter is reset first).
@@ -396,7 +406,7 @@ def process_segment(
         ValueError: when the segment has no frames or its timestamps do not increase.
     """
     pipe = EogmPipeline(grid, config)
-    masses, masks, stamps, mask_cells = [], [], [], []
+    masses, masks, stamps, poses, mask_cells = [], [], [], [], []
     points = 0
     obj = dict.fromkeys(_TYPE_NAMES, 0)
     mov = dict.fromkeys(_TYPE_NAMES, 0)
@@ -411,6 +421,7 @@ def process_segment(
         stamps.append(st["timestamp_micros"])
         masses.append(to_float16_masses(out.masses))
         masks.append(out.mask.astype(np.uint8))
+        poses.append(out.world_from_vehicle)
         mask_cells.append(st["mask_cells"])
         points += st["points"]
         moving_tracks.update(st["moving_tracks"])
@@ -423,6 +434,7 @@ def process_segment(
         masses=np.stack(masses),
         mask=np.stack(masks),
         timestamps=np.asarray(stamps, dtype=np.int64),
+        poses=np.stack(poses).astype(np.float64),
         stats={
             "frames": len(masses),
             "points": points,
