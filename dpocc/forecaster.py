@@ -30,12 +30,13 @@ from dpocc import evidential
 from dpocc.losses import forecast_loss
 from dpocc.metrics import DynamicCellMSE, DynamicMSE, ImageSimilarity, OccupancyMSE
 
-__all__ = ["METRIC_NAMES", "OccupancyForecaster"]
+__all__ = ["METRIC_NAMES", "OccupancyForecaster", "metric_results", "metric_set", "score_batch"]
 
 METRIC_NAMES = ("mse", "dynamic_mse", "dynamic_cell_mse", "is")
 
 
-def _metric_set(horizon: int) -> nn.ModuleDict:
+def metric_set(horizon: int) -> nn.ModuleDict:
+    """The evaluation metrics (:data:`METRIC_NAMES`) over ``horizon`` predicted steps."""
     return nn.ModuleDict(
         {
             "mse": OccupancyMSE(horizon),
@@ -48,6 +49,53 @@ def _metric_set(horizon: int) -> nn.ModuleDict:
 
 def _to_float(x: Any) -> float:
     return float(x.item()) if isinstance(x, torch.Tensor) else float(x)
+
+
+def score_batch(
+    target_masses: torch.Tensor,
+    mask: torch.Tensor,
+    predicted_masses: torch.Tensor,
+    metrics: nn.ModuleDict,
+) -> None:
+    """Update ``metrics`` (:func:`metric_set`) with one batch of predicted frames.
+
+    The metrics run on pignistic ``p(O)`` grids clamped to [0, 1]. Networks and baselines are
+    scored by this function alone.
+
+    Args:
+        target_masses: ``(B, K, 2, H, W)`` true masses of the ``K`` predicted frames.
+        mask: ``(B, K, H, W)`` dynamic masks (0 / 1) of those frames.
+        predicted_masses: ``(B, K, 2, H, W)`` predicted masses.
+        metrics: the metrics of ``K`` steps.
+    """
+    p_true = evidential.pignistic(target_masses.float()).clamp(0.0, 1.0)
+    p_pred = evidential.pignistic(predicted_masses.float()).clamp(0.0, 1.0)
+    mask = mask.float()
+    metrics["mse"].update(p_true, p_pred)
+    metrics["dynamic_mse"].update(p_true, p_pred, mask)
+    metrics["dynamic_cell_mse"].update(p_true, p_pred, mask)
+    metrics["is"].update(p_true, p_pred)
+
+
+def metric_results(metrics: nn.ModuleDict) -> dict[str, dict[str, Any]]:
+    """Compute and reset ``metrics``.
+
+    Returns:
+        Per metric name: ``mean`` and ``se`` (float), ``per_step`` and ``per_step_se`` (one
+        float per predicted step), ``count`` (windows per step).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for name in METRIC_NAMES:
+        res = metrics[name].compute()
+        metrics[name].reset()
+        out[name] = {
+            "mean": _to_float(res["mean"]),
+            "se": _to_float(res["se"]),
+            "per_step": [float(v) for v in res["per_step"].tolist()],
+            "per_step_se": [float(v) for v in res["per_step_se"].tolist()],
+            "count": [int(c) for c in res["count"].tolist()],
+        }
+    return out
 
 
 class OccupancyForecaster(L.LightningModule):
@@ -109,8 +157,8 @@ class OccupancyForecaster(L.LightningModule):
         self.eval_fusion_normalized = bool(eval_fusion_normalized)
         self.figure_every_n_epochs = int(figure_every_n_epochs)
         self._takes_normalize = "normalize" in inspect.signature(self.net.forward).parameters
-        self.val_metrics = _metric_set(self.horizon)
-        self.test_metrics = _metric_set(self.horizon)
+        self.val_metrics = metric_set(self.horizon)
+        self.test_metrics = metric_set(self.horizon)
         self.results: dict[str, dict[str, Any]] = {}
         self._figure_batch: dict[str, torch.Tensor] | None = None
 
@@ -126,8 +174,8 @@ class OccupancyForecaster(L.LightningModule):
         self.first_target = 1 if extrap_start is None else int(extrap_start)
         self.horizon = self.sequence_length - self.first_target
         device = self.device
-        self.val_metrics = _metric_set(self.horizon).to(device)
-        self.test_metrics = _metric_set(self.horizon).to(device)
+        self.val_metrics = metric_set(self.horizon).to(device)
+        self.test_metrics = metric_set(self.horizon).to(device)
 
     # ------------------------------------------------------------------ forward
     def forward(
@@ -206,14 +254,8 @@ class OccupancyForecaster(L.LightningModule):
             pred = self.predict_masses(batch)
         else:
             pred = self._eval_masses(pred, self.train_fusion_normalized)
-        target = batch["masses"][:, self.first_target :].float()
-        mask = batch["mask"][:, self.first_target :].float()
-        p_true = evidential.pignistic(target).clamp(0.0, 1.0)
-        p_pred = evidential.pignistic(pred).clamp(0.0, 1.0)
-        metrics["mse"].update(p_true, p_pred)
-        metrics["dynamic_mse"].update(p_true, p_pred, mask)
-        metrics["dynamic_cell_mse"].update(p_true, p_pred, mask)
-        metrics["is"].update(p_true, p_pred)
+        s = slice(self.first_target, None)
+        score_batch(batch["masses"][:, s], batch["mask"][:, s], pred, metrics)
         return pred
 
     def validation_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
@@ -233,25 +275,14 @@ class OccupancyForecaster(L.LightningModule):
         self._evaluate(batch, self.test_metrics)
 
     def _log_metrics(self, prefix: str, metrics: nn.ModuleDict) -> dict[str, Any]:
-        out: dict[str, Any] = {}
+        out = metric_results(metrics)
         for name in METRIC_NAMES:
-            res = metrics[name].compute()
-            metrics[name].reset()
-            mean, se = _to_float(res["mean"]), _to_float(res["se"])
-            per_step = [float(v) for v in res["per_step"].tolist()]
-            per_step_se = [float(v) for v in res["per_step_se"].tolist()]
-            self.log(f"{prefix}/{name}", mean, prog_bar=name in ("mse", "is"))
-            self.log(f"{prefix}/{name}_se", se)
-            for k, v in enumerate(per_step):
+            res = out[name]
+            self.log(f"{prefix}/{name}", res["mean"], prog_bar=name in ("mse", "is"))
+            self.log(f"{prefix}/{name}_se", res["se"])
+            for k, v in enumerate(res["per_step"]):
                 if math.isfinite(v):
                     self.log(f"{prefix}/{name}/step_{k + 1:02d}", v)
-            out[name] = {
-                "mean": mean,
-                "se": se,
-                "per_step": per_step,
-                "per_step_se": per_step_se,
-                "count": [int(c) for c in res["count"].tolist()],
-            }
         return out
 
     def on_validation_epoch_end(self) -> None:
