@@ -1,5 +1,10 @@
 """Evaluate a trained run on the test split: ``python -m dpocc.evaluate RUN_DIR``.
 
+A baseline (:mod:`dpocc.baselines`) is scored on the same windows by the same metric code:
+``python -m dpocc.evaluate --baseline persistence --data DATASET --out DIR`` writes
+``DIR/<split>_metrics.json`` and ``.csv`` with the same keys (``model`` is the baseline's name,
+``parameters`` 0, ``checkpoint`` null).
+
 The run's own ``config.yaml`` and checkpoint define everything (model, data, sequence length);
 nothing is retyped. Evaluation is recursive, as in the paper's Table I (SPEC section 7): 5 input
 frames and 15 predicted, unless ``--extrap-start`` says otherwise. The double prong's fusion is
@@ -19,9 +24,15 @@ import hydra
 import lightning as L
 from omegaconf import OmegaConf
 
-from dpocc.forecaster import METRIC_NAMES, OccupancyForecaster
+from dpocc.forecaster import (
+    METRIC_NAMES,
+    OccupancyForecaster,
+    metric_results,
+    metric_set,
+    score_batch,
+)
 
-__all__ = ["evaluate_run", "find_checkpoint", "main"]
+__all__ = ["evaluate_baseline", "evaluate_run", "find_checkpoint", "main"]
 
 PAPER_EXTRAP_START = 5  # SPEC section 4: 5 input frames, 15 predicted
 
@@ -138,12 +149,109 @@ def evaluate_run(
     return results
 
 
+def evaluate_baseline(
+    name: str,
+    data_root: str | Path,
+    out_dir: str | Path,
+    *,
+    split: str = "test",
+    extrap_start: int = PAPER_EXTRAP_START,
+    batch_size: int = 16,
+    step_seconds: float = 0.1,
+) -> dict[str, Any]:
+    """Score a baseline on a dataset's windows; write and return its results.
+
+    The windows (``ShardDataset(data_root, split)``), the metrics and their accumulation are
+    those of :func:`evaluate_run`.
+
+    Args:
+        name: a key of :data:`dpocc.baselines.BASELINES`.
+        data_root: dataset directory (``manifest.json``, format version 2).
+        out_dir: where ``<split>_metrics.json`` and ``.csv`` go (created).
+        split: ``test`` or ``val``.
+        extrap_start: number of input frames (SPEC: 5); the rest of each window is predicted.
+        batch_size: windows per batch (does not change the results).
+        step_seconds: time between frames (10 Hz: 0.1 s), for the CSV's time column.
+
+    Returns:
+        The same keys as :func:`evaluate_run`: ``run_dir`` (``out_dir``), ``checkpoint`` (None),
+        ``model`` (``name``), ``parameters`` (0), ``split``, ``extrap_start``, ``step_seconds``
+        and one entry per metric.
+    """
+    import torch
+    from torch.utils.data import DataLoader
+
+    from dpocc.baselines import BASELINES, options_from_manifest
+    from dpocc.shards import ShardDataset, ShardError
+
+    if name not in BASELINES:
+        raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
+    if split not in ("test", "val"):
+        raise ValueError(f"split must be 'test' or 'val', got {split!r}")
+    ds = ShardDataset(data_root, split=split)
+    if len(ds) == 0:
+        raise ShardError(f"{data_root}: the {split!r} split has no windows")
+    if not 1 <= extrap_start < ds.sequence_length:
+        raise ValueError(
+            f"extrap_start must satisfy 1 <= extrap_start < {ds.sequence_length} (the dataset's "
+            f"sequence length), got {extrap_start}"
+        )
+    grid, options = options_from_manifest(ds.manifest)
+    fn = BASELINES[name]
+    metrics = metric_set(ds.sequence_length - extrap_start)
+    loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
+    with torch.no_grad():
+        for batch in loader:
+            pred = fn(batch["masses"], batch["poses"], grid, extrap_start, **options)
+            s = slice(extrap_start, None)
+            score_batch(batch["masses"][:, s], batch["mask"][:, s], pred, metrics)
+    res = metric_results(metrics)
+    out = Path(out_dir)
+    results = {
+        "run_dir": str(out),
+        "checkpoint": None,
+        "model": name,
+        "parameters": 0,
+        "split": split,
+        "extrap_start": extrap_start,
+        "step_seconds": step_seconds,
+        **res,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{split}_metrics.json").write_text(json.dumps(results, indent=2))
+    _write_csv(out / f"{split}_metrics.csv", res, step_seconds)
+    return results
+
+
+def _summary(res: dict[str, Any]) -> str:
+    return "  ".join(f"{m}={res[m]['mean']:.5g}±{res[m]['se']:.2g}" for m in METRIC_NAMES)
+
+
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m dpocc.evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("runs", nargs="+", type=Path, help="training run directories")
+    from dpocc.baselines import BASELINES
+
+    p = argparse.ArgumentParser(
+        prog="python -m dpocc.evaluate",
+        description=__doc__.split("\n")[0],
+        epilog="baselines: python -m dpocc.evaluate --baseline NAME --data DATASET --out DIR",
+    )
+    p.add_argument("runs", nargs="*", type=Path, help="training run directories")
+    p.add_argument(
+        "--baseline",
+        choices=list(BASELINES),
+        default=None,
+        help="score this baseline instead of runs (needs --data and --out)",
+    )
+    p.add_argument("--out", type=Path, default=None, help="result directory of --baseline")
     p.add_argument("--checkpoint", default="best", help="best, last or a .ckpt path")
     p.add_argument("--split", default="test", choices=["test", "val"])
-    p.add_argument("--data-root", default=None, help="dataset directory (default: the run's)")
+    p.add_argument(
+        "--data-root",
+        "--data",
+        dest="data_root",
+        default=None,
+        help="dataset directory (default: the run's; required with --baseline)",
+    )
     p.add_argument(
         "--extrap-start",
         type=int,
@@ -153,6 +261,27 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--accelerator", default="auto")
     args = p.parse_args(argv)
+    if args.baseline is not None:
+        if args.runs:
+            p.error("give either run directories or --baseline, not both")
+        if args.data_root is None or args.out is None:
+            p.error("--baseline needs --data DATASET and --out DIR")
+        if args.extrap_start < 1:
+            p.error("--baseline needs --extrap-start >= 1 (baselines have no teacher forcing)")
+        res = evaluate_baseline(
+            args.baseline,
+            args.data_root,
+            args.out,
+            split=args.split,
+            extrap_start=args.extrap_start,
+            batch_size=args.batch_size or 16,
+        )
+        print(f"{args.baseline}: {_summary(res)}  -> {args.out}")
+        return
+    if not args.runs:
+        p.error("give training run directories, or --baseline NAME --data DATASET --out DIR")
+    if args.out is not None:
+        p.error("--out is for --baseline; a run's results go to RUN_DIR/eval/")
     extrap = None if args.extrap_start < 0 else args.extrap_start
     for run in args.runs:
         res = evaluate_run(
@@ -164,8 +293,7 @@ def main(argv: list[str] | None = None) -> None:
             batch_size=args.batch_size,
             accelerator=args.accelerator,
         )
-        summary = "  ".join(f"{m}={res[m]['mean']:.5g}±{res[m]['se']:.2g}" for m in METRIC_NAMES)
-        print(f"{run}: {res['model']}  {summary}  -> {run / 'eval'}")
+        print(f"{run}: {res['model']}  {_summary(res)}  -> {run / 'eval'}")
 
 
 if __name__ == "__main__":

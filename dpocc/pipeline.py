@@ -1,11 +1,14 @@
-"""The whole study in one command: generate data, train both stages of every model, evaluate,
-report. ``python -m dpocc.pipeline demo`` (``make demo``) or ``... paper`` (``make paper``).
+"""The whole study in one command: generate data, score the baselines, train both stages of
+every model, evaluate, report. ``python -m dpocc.pipeline demo`` (``make demo``) or ``... paper``
+(``make paper``).
 
 A preset is ``conf/pipeline/<name>.yaml``: the output folder, the overrides passed to
-``dpocc.generate`` and ``dpocc.train``, the models, and the report's sequences. Every step skips
-work already done, so an interrupted pipeline resumes where it stopped:
+``dpocc.generate`` and ``dpocc.train``, the models, the baselines (:mod:`dpocc.baselines`,
+scored into ``<out>/baselines/<name>/``) and the report's sequences. Every step skips work
+already done, so an interrupted pipeline resumes where it stopped:
 
 - generation resumes segment by segment (``dpocc.generate`` skips finished segments);
+- a baseline result newer than the dataset's manifest is kept;
 - a training run with ``metrics.json`` is done; one with ``checkpoints/last.ckpt`` but no
   ``metrics.json`` is resumed from it (optimizer, epoch and step restored);
 - an evaluation newer than its checkpoint is kept.
@@ -65,6 +68,38 @@ class Pipeline:
     def run_dir(self, model: str, stage: str) -> Path:
         return self.out / "runs" / model / stage
 
+    def baseline_dir(self, name: str) -> Path:
+        return self.out / "baselines" / name
+
+    def baselines(self) -> list[Path]:
+        """Score each baseline of the preset on the test split (kept when newer than the
+        dataset's manifest); returns their result directories."""
+        from dpocc.shards import MANIFEST_NAME
+
+        manifest = self.data_root / MANIFEST_NAME
+        dirs = []
+        for name in self.cfg.get("baselines") or []:
+            out = self.baseline_dir(str(name))
+            result = out / "test_metrics.json"
+            if result.is_file() and result.stat().st_mtime > manifest.stat().st_mtime:
+                print(f"scored already: {result}")
+            else:
+                _run(
+                    [
+                        self.python,
+                        "-m",
+                        "dpocc.evaluate",
+                        "--baseline",
+                        str(name),
+                        "--data",
+                        str(self.data_root),
+                        "--out",
+                        str(out),
+                    ]
+                )
+            dirs.append(out)
+        return dirs
+
     def generate(self) -> None:
         if self.cfg.get("data_root"):
             print(f"using the existing dataset {self.data_root}")
@@ -122,15 +157,17 @@ class Pipeline:
             return
         _run([self.python, "-m", "dpocc.evaluate", str(run)])
 
-    def report(self, runs: list[Path]) -> Path:
+    def report(self, runs: list[Path], baselines: list[Path] | None = None) -> Path:
         out = self.out / "report"
         seqs = [str(s) for s in self.cfg.get("report", {}).get("sequences", [0])]
+        extra = ["--baselines", *map(str, baselines)] if baselines else []
         _run(
             [
                 self.python,
                 "-m",
                 "dpocc.report",
                 *map(str, runs),
+                *extra,
                 "--out",
                 str(out),
                 "--sequences",
@@ -142,6 +179,7 @@ class Pipeline:
     def run(self) -> dict[str, Any]:
         t0 = time.perf_counter()
         self.generate()
+        baselines = self.baselines()
         final_runs = []
         for model in self.cfg.models:
             for stage in STAGES:
@@ -149,11 +187,16 @@ class Pipeline:
             final_runs.append(run)
         for run in final_runs:
             self.evaluate(run)
-        report = self.report(final_runs)
+        report = self.report(final_runs, baselines)
         minutes = (time.perf_counter() - t0) / 60
         print(f"\npipeline {self.cfg.get('name', '')} finished in {minutes:.1f} min")
         print(f"table: {report / 'table1.md'}\nfigures: {report}/")
-        return {"report": str(report), "runs": [str(r) for r in final_runs], "minutes": minutes}
+        return {
+            "report": str(report),
+            "runs": [str(r) for r in final_runs],
+            "baselines": [str(b) for b in baselines],
+            "minutes": minutes,
+        }
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,7 +1,11 @@
 """The paper's Table I and Figures 3-4 from evaluated runs: ``python -m dpocc.report RUN ...``.
 
 Inputs are training run directories evaluated by :mod:`dpocc.evaluate` (each holds
-``eval/test_metrics.json``). Outputs, in ``--out``:
+``eval/test_metrics.json``) and, optionally, baseline result directories written by
+``python -m dpocc.evaluate --baseline NAME ... --out DIR`` (each holds ``test_metrics.json``),
+given after ``--baselines`` or among the runs (recognised by their layout). Baselines are rows of
+Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. Outputs, in
+``--out``:
 
 - ``table1.md`` and ``table1.csv``: model, parameters, MSE x1e-2, dynamic MSE x1e-3, IS, each
   mean +- standard error over the predicted steps (SPEC section 7), beside the paper's values;
@@ -28,6 +32,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from dpocc.baselines import BASELINES
+from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.viz import eogm_to_rgb
 
 __all__ = [
@@ -48,6 +54,11 @@ DISPLAY_NAMES = {
     "PredNet": "PredNet",
 }
 ORDER = ["DoubleProng", "MIM", "PredRNNpp", "PredNet"]
+BASELINE_STYLE = {  # dashed and grey, so that the networks stand out in Figure 4
+    "persistence": {"color": "0.25", "marker": "s"},
+    "ego_persistence": {"color": "0.5", "marker": "^"},
+    "vacuous": {"color": "0.7", "marker": "x"},
+}
 
 # Table I of the paper (SPEC section 7): params, MSE x1e-2, dynamic MSE x1e-3, IS.
 PAPER_TABLE = {
@@ -59,30 +70,65 @@ PAPER_TABLE = {
 FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (SPEC section 7)
 
 
-def load_results(runs: Sequence[str | Path], split: str = "test") -> list[dict[str, Any]]:
-    """Read ``eval/<split>_metrics.json`` of each run, in the paper's model order.
+def _result_path(run: Path, split: str, baseline: bool) -> Path:
+    run_file = run / "eval" / f"{split}_metrics.json"
+    base_file = run / f"{split}_metrics.json"
+    if not baseline and run_file.is_file():
+        return run_file
+    if base_file.is_file() and (baseline or not (run / "config.yaml").is_file()):
+        return base_file
+    if baseline:
+        raise FileNotFoundError(
+            f"{base_file}: missing; score the baseline first: python -m dpocc.evaluate "
+            f"--baseline NAME --data DATASET --split {split} --out {run}"
+        )
+    raise FileNotFoundError(
+        f"{run_file}: missing; evaluate the run first: python -m dpocc.evaluate {run}"
+    )
+
+
+def load_results(
+    runs: Sequence[str | Path], split: str = "test", baselines: Sequence[str | Path] = ()
+) -> list[dict[str, Any]]:
+    """Read the results of runs and baselines: the networks in the paper's model order, then
+    the baselines (persistence, ego persistence, vacuous).
+
+    Args:
+        runs: training run directories (``eval/<split>_metrics.json``); a baseline result
+            directory (``<split>_metrics.json``, no ``config.yaml``) is accepted too.
+        split: ``test`` or ``val``.
+        baselines: baseline result directories (``<split>_metrics.json``).
 
     Each result gains a ``label``: the model's display name, with the run directory's name added
-    when two runs share a model.
+    when two runs share a model, and ``baseline``: whether it is a baseline.
     """
     results = []
-    for run in runs:
-        path = Path(run) / "eval" / f"{split}_metrics.json"
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"{path}: missing; evaluate the run first: python -m dpocc.evaluate {run}"
-            )
+    for run, is_baseline in [*((r, False) for r in runs), *((b, True) for b in baselines)]:
+        path = _result_path(Path(run), split, is_baseline)
         res = json.loads(path.read_text())
         res["run_dir"] = str(run)
+        res["baseline"] = res.get("model") in BASELINES and not res.get("checkpoint")
+        if is_baseline and not res["baseline"]:
+            raise ValueError(
+                f"{path}: model {res.get('model')!r} is not a baseline ({', '.join(BASELINES)})"
+            )
         results.append(res)
     models = [r["model"] for r in results]
     for r in results:
-        name = DISPLAY_NAMES.get(r["model"], r["model"])
+        name = BASELINE_NAMES[r["model"]] if r["baseline"] else DISPLAY_NAMES.get(r["model"])
+        name = name or r["model"]
         r["label"] = (
             name if models.count(r["model"]) == 1 else f"{name} ({Path(r['run_dir']).name})"
         )
     rank = {m: i for i, m in enumerate(ORDER)}
-    return sorted(results, key=lambda r: (rank.get(r["model"], len(ORDER)), r["label"]))
+    base_rank = {m: i for i, m in enumerate(BASELINES)}
+
+    def key(r: dict[str, Any]) -> tuple[int, int, str]:
+        if r["baseline"]:
+            return (1, base_rank[r["model"]], r["label"])
+        return (0, rank.get(r["model"], len(ORDER)), r["label"])
+
+    return sorted(results, key=key)
 
 
 def _pm(metric: dict[str, Any], scale: float, digits: int = 2) -> str:
@@ -90,7 +136,7 @@ def _pm(metric: dict[str, Any], scale: float, digits: int = 2) -> str:
 
 
 def _params(n: int) -> str:
-    return f"{n / 1e6:.2f}M"
+    return f"{n / 1e6:.2f}M" if n else "0"
 
 
 def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
@@ -146,7 +192,8 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
 
 
 def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
-    """MSE, dynamic MSE and IS against prediction time, one curve (+- SE band) per model."""
+    """MSE, dynamic MSE and IS against prediction time, one curve (+- SE band) per model;
+    baselines are dashed grey curves."""
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
     panels = (("mse", "MSE", 1.0), ("dynamic_mse", "dynamic MSE", 1.0), ("is", "IS", 1.0))
     for ax, (key, title, scale) in zip(axes, panels, strict=True):
@@ -154,8 +201,13 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
             mean = np.asarray(r[key]["per_step"], dtype=float) * scale
             se = np.nan_to_num(np.asarray(r[key]["per_step_se"], dtype=float)) * scale
             t = (np.arange(len(mean)) + 1) * float(r.get("step_seconds", 0.1))
-            ax.plot(t, mean, marker="o", ms=3, label=r["label"])
-            ax.fill_between(t, mean - se, mean + se, alpha=0.2)
+            if r.get("baseline"):
+                style = BASELINE_STYLE.get(r["model"], {"color": "0.5", "marker": "."})
+                ax.plot(t, mean, ls="--", lw=1.2, ms=3, label=r["label"], **style)
+                ax.fill_between(t, mean - se, mean + se, color=style["color"], alpha=0.1)
+            else:
+                ax.plot(t, mean, marker="o", ms=3, label=r["label"])
+                ax.fill_between(t, mean - se, mean + se, alpha=0.2)
         ax.set_xlabel("prediction time (s)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
@@ -264,27 +316,56 @@ def build_report(
     sequences: Sequence[int] = (0,),
     gif_sequence: int | None = None,
     data_root: str | None = None,
+    baselines: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
-    """Write Table I, Figure 4, Figure 3 strips, a GIF and TensorBoard copies; return paths."""
+    """Write Table I, Figure 4, Figure 3 strips, a GIF and TensorBoard copies.
+
+    Args:
+        runs: evaluated training run directories (baseline result directories accepted too).
+        out_dir: output directory.
+        sequences: test windows drawn in Figure 3.
+        gif_sequence: test window of the GIF (default: the first of ``sequences``).
+        data_root: dataset of the Figure 3 windows (default: the first network run's
+            ``data.root``; needed when there are only baselines).
+        baselines: baseline result directories (``python -m dpocc.evaluate --baseline``).
+
+    Returns:
+        Paths written: ``table``, ``figure4``, ``figure3`` (list), ``gif``; and ``rows``, the
+        labels of the Figure 3 prediction rows.
+    """
     from omegaconf import OmegaConf
     from torch.utils.tensorboard import SummaryWriter
 
+    from dpocc.baselines import predict as baseline_predict
     from dpocc.shards import ShardDataset
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results = load_results(runs)
+    results = load_results(runs, baselines=baselines)
+    if not results:
+        raise ValueError("nothing to report: give run directories and/or --baselines")
+    networks = [r for r in results if not r["baseline"]]
     md = table1(results, out)
     fig4 = figure4(results, out / "figure4.png")
     writer = SummaryWriter(str(out / "tb"))
     writer.add_text("table1", md)
     writer.add_figure("figure4", fig4)
-    extrap = int(results[0].get("extrap_start") or 5)
-    root = data_root or OmegaConf.load(Path(results[0]["run_dir"]) / "config.yaml").data.root
+    extrap = int((networks or results)[0].get("extrap_start") or 5)
+    for r in results:
+        if r["baseline"] and r["extrap_start"] != extrap:
+            raise ValueError(
+                f"{r['run_dir']}: the baseline was scored with extrap_start {r['extrap_start']}, "
+                f"the report uses {extrap}; score it again with --extrap-start {extrap}"
+            )
+    if data_root is None and not networks:
+        raise ValueError("a report of baselines only needs --data-root (the dataset they scored)")
+    root = data_root or OmegaConf.load(Path(networks[0]["run_dir"]) / "config.yaml").data.root
     ds = ShardDataset(root, split="test")
     written = {"table": str(out / "table1.md"), "figure4": str(out / "figure4.png"), "figure3": []}
     gif_idx = sequences[0] if gif_sequence is None else gif_sequence
-    modules = {r["label"]: _load_module(r["run_dir"], extrap) for r in results}
+    modules = {r["label"]: _load_module(r["run_dir"], extrap) for r in networks}
+    base_rows = {r["label"]: r["model"] for r in results if r["baseline"]}
+    written["rows"] = [*modules, *base_rows]
     for idx in dict.fromkeys([*sequences, gif_idx]):
         if not 0 <= idx < len(ds):
             raise IndexError(f"sequence {idx} is outside the test split (0..{len(ds) - 1})")
@@ -292,6 +373,11 @@ def build_report(
         batch = {"masses": item["masses"][None], "mask": item["mask"][None]}
         with torch.no_grad():
             preds = {name: m.predict_masses(batch)[0] for name, m in modules.items()}
+            for label, model in base_rows.items():
+                pred = baseline_predict(
+                    model, item["masses"][None], item["poses"][None], ds.manifest, extrap
+                )
+                preds[label] = pred[0]
         inputs, truth = item["masses"][:extrap], item["masses"][extrap:]
         if idx in sequences:
             path = out / f"figure3_seq{idx}.png"
@@ -309,18 +395,28 @@ def build_report(
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m dpocc.report", description=__doc__.split("\n")[0])
-    p.add_argument("runs", nargs="+", type=Path, help="evaluated training run directories")
+    p.add_argument("runs", nargs="*", type=Path, help="evaluated training run directories")
+    p.add_argument(
+        "--baselines",
+        nargs="+",
+        type=Path,
+        default=[],
+        help="baseline result directories (python -m dpocc.evaluate --baseline ... --out DIR)",
+    )
     p.add_argument("--out", type=Path, default=Path("reports/latest"))
     p.add_argument("--sequences", type=int, nargs="+", default=[0], help="test windows for Fig. 3")
     p.add_argument("--gif-sequence", type=int, default=None)
     p.add_argument("--data-root", default=None)
     args = p.parse_args(argv)
+    if not args.runs and not args.baselines:
+        p.error("give evaluated run directories and/or --baselines DIR ...")
     written = build_report(
         args.runs,
         args.out,
         sequences=args.sequences,
         gif_sequence=args.gif_sequence,
         data_root=args.data_root,
+        baselines=args.baselines,
     )
     print((args.out / "table1.md").read_text())
     print(

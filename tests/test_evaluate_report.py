@@ -2,19 +2,23 @@
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from omegaconf import OmegaConf
 from test_train import SMALL, compose_train
 
 from dpocc import evidential
-from dpocc.evaluate import evaluate_run
+from dpocc.evaluate import evaluate_baseline, evaluate_run
+from dpocc.evaluate import main as evaluate_main
 from dpocc.forecaster import METRIC_NAMES, OccupancyForecaster
 from dpocc.pipeline import Pipeline
 from dpocc.report import PAPER_TABLE, build_report, figure4, load_results, table1
+from dpocc.report import main as report_main
 from dpocc.shards import ShardDataset
 from dpocc.train import train
 
@@ -76,7 +80,7 @@ def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_data
     assert not torch.allclose(evaluated, raw.masses[:, 5:], atol=1e-6)
 
 
-def _fake_run(root: Path, model: str, params: int, scale: float) -> Path:
+def _fake_run(root: Path, model: str, params: int, scale: float, baseline: bool = False) -> Path:
     run = root / model
     (run / "eval").mkdir(parents=True)
     per = [scale * (1 + 0.1 * k) for k in range(15)]
@@ -96,7 +100,12 @@ def _fake_run(root: Path, model: str, params: int, scale: float) -> Path:
             "per_step_se": [0.05 * v for v in vals],
             "count": [10] * 15,
         }
-    (run / "eval" / "test_metrics.json").write_text(json.dumps(res))
+    if baseline:  # the layout of python -m dpocc.evaluate --baseline ... --out DIR
+        res["checkpoint"] = None
+        (run / "eval").rmdir()
+        (run / "test_metrics.json").write_text(json.dumps(res))
+    else:
+        (run / "eval" / "test_metrics.json").write_text(json.dumps(res))
     return run
 
 
@@ -119,6 +128,89 @@ def test_table_and_curves_from_fake_runs(tmp_path):
     assert (tmp_path / "figure4.png").stat().st_size > 10_000
 
 
+def test_table_and_curves_with_baseline_rows(tmp_path):
+    runs = [_fake_run(tmp_path, "DoubleProng", 1_878_716, 3.0)]
+    bases = [
+        _fake_run(tmp_path, name, 0, scale, baseline=True)
+        for name, scale in (("vacuous", 9.0), ("persistence", 4.0), ("ego_persistence", 3.5))
+    ]
+    results = load_results(runs, baselines=bases)
+    labels = [r["label"] for r in results]
+    assert labels == ["Double-prong", "Persistence", "Ego persistence", "Vacuous"]
+    assert [r["baseline"] for r in results] == [False, True, True, True]
+    # A baseline directory among the runs is recognised by its layout.
+    assert [r["label"] for r in load_results([*runs, bases[1]])] == ["Double-prong", "Persistence"]
+    lines = table1(results, tmp_path).strip().splitlines()
+    assert len(lines) == 2 + 4
+    # mean of 4.0 * (1 + 0.1 k) over 15 steps is 4.0 * 1.7 = 6.8; no paper values.
+    assert lines[3] == "| Persistence | 0 | 6.80 ± 0.07 | 6.80 ± 0.07 | 6.80 ± 0.07 |  |  |  |"
+    assert lines[5].startswith("| Vacuous | 0 | 15.30 ± 0.15 |")
+    with (tmp_path / "table1.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["model"] for r in rows] == labels
+    ego = rows[2]
+    assert ego["parameters"] == "0" and ego["paper_mse_x1e-2"] == ""
+    assert float(ego["mse_x1e-2"]) == pytest.approx(3.5 * 1.7)
+    fig = figure4(results, tmp_path / "figure4.png")
+    lines2d = fig.axes[0].get_lines()
+    assert [ln.get_label() for ln in lines2d] == labels
+    assert lines2d[0].get_linestyle() == "-"
+    assert all(ln.get_linestyle() == "--" for ln in lines2d[1:])  # baselines dashed
+    from matplotlib.colors import to_rgb
+
+    for ln in lines2d[1:]:
+        r, g, b = to_rgb(ln.get_color())
+        assert r == g == b  # grey
+    with pytest.raises(FileNotFoundError, match="score the baseline first"):
+        load_results([], baselines=[tmp_path / "nothing"])
+    with pytest.raises(ValueError, match="not a baseline"):
+        load_results([], baselines=[_fake_run(tmp_path, "MIM", 10, 1.0, baseline=True)])
+
+
+def test_baseline_evaluation_cli_writes_a_runs_keys(trained_runs, toy_dataset, tmp_path, capsys):
+    run_res = evaluate_run(trained_runs["prednet"], accelerator="cpu")
+    run_csv = (trained_runs["prednet"] / "eval" / "test_metrics.csv").read_text().splitlines()
+    out = tmp_path / "persistence"
+    evaluate_main(["--baseline", "persistence", "--data", str(toy_dataset), "--out", str(out)])
+    assert "persistence: mse=" in capsys.readouterr().out
+    res = json.loads((out / "test_metrics.json").read_text())
+    assert set(res) == set(run_res)
+    for name in METRIC_NAMES:
+        assert set(res[name]) == set(run_res[name])
+        assert len(res[name]["per_step"]) == 3  # frames 5, 6, 7 of 8, as the network's
+    assert res["model"] == "persistence" and res["parameters"] == 0 and res["checkpoint"] is None
+    assert res["extrap_start"] == 5 and res["split"] == "test"
+    base_csv = (out / "test_metrics.csv").read_text().splitlines()
+    assert base_csv[0] == run_csv[0] and len(base_csv) == len(run_csv) == 3 + 2
+    # The same windows as the networks: a direct computation of the per-step MSE of p(O).
+    ds = ShardDataset(toy_dataset, "test")
+    assert res["mse"]["count"] == run_res["mse"]["count"] == [len(ds)] * 3
+    errors = np.zeros((len(ds), 3))
+    for i in range(len(ds)):
+        p = evidential.pignistic(ds[i]["masses"]).numpy().astype(np.float64)
+        errors[i] = ((p[5:] - p[4]) ** 2).mean(axis=(1, 2))
+    assert res["mse"]["per_step"] == pytest.approx(errors.mean(axis=0).tolist(), rel=1e-5)
+    assert res["mse"]["per_step"][2] > 0  # the scene moves: the test can fail
+    # The toy ego stands still, so moving the last frame by its motion changes nothing.
+    ego = evaluate_baseline("ego_persistence", toy_dataset, tmp_path / "ego")
+    for name in METRIC_NAMES:
+        assert ego[name]["per_step"] == pytest.approx(res[name]["per_step"], abs=1e-7)
+    vac = evaluate_baseline("vacuous", toy_dataset, tmp_path / "vacuous", batch_size=1)
+    assert vac["mse"]["mean"] > res["mse"]["mean"]
+
+
+def test_baseline_cli_refuses_bad_arguments(toy_dataset, tmp_path, capsys):
+    for argv, msg in (
+        (["--baseline", "persistence", "--out", str(tmp_path)], "needs --data"),
+        (["--baseline", "persistence", "--data", str(toy_dataset)], "needs --data"),
+        ([str(tmp_path), "--baseline", "vacuous", "--data", "x", "--out", "y"], "not both"),
+        ([], "give training run directories"),
+    ):
+        with pytest.raises(SystemExit):
+            evaluate_main(argv)
+        assert msg in capsys.readouterr().err
+
+
 def test_missing_evaluation_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="evaluate the run first"):
         load_results([tmp_path])
@@ -135,6 +227,33 @@ def test_full_report_from_trained_runs(trained_runs, tmp_path):
     assert list((tmp_path / "report" / "tb").glob("events.out.tfevents.*"))
     table = (tmp_path / "report" / "table1.md").read_text()
     assert "Double-prong" in table and "PredNet" in table
+
+
+def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
+    prednet = trained_runs["prednet"]
+    evaluate_run(prednet, accelerator="cpu")
+    bases = []
+    for name in ("persistence", "ego_persistence", "vacuous"):
+        evaluate_baseline(name, toy_dataset, tmp_path / "baselines" / name)
+        bases.append(tmp_path / "baselines" / name)
+    out = tmp_path / "report"
+    report_main([str(prednet), "--baselines", *map(str, bases), "--out", str(out)])
+    table = (out / "table1.md").read_text().strip().splitlines()
+    assert [line.split(" | ")[0] for line in table[2:]] == [
+        "| PredNet",
+        "| Persistence",
+        "| Ego persistence",
+        "| Vacuous",
+    ]
+    assert all(line.split(" | ")[1] == "0" for line in table[3:])
+    written = build_report([prednet], tmp_path / "r2", baselines=bases, sequences=[1])
+    assert written["rows"] == ["PredNet", "Persistence", "Ego persistence", "Vacuous"]
+    assert Path(written["figure3"][0]).stat().st_size > 10_000
+    # Only baselines: the dataset must be named.
+    with pytest.raises(ValueError, match="needs --data-root"):
+        build_report([], tmp_path / "r3", baselines=bases)
+    only = build_report([], tmp_path / "r3", baselines=bases, data_root=str(toy_dataset))
+    assert only["rows"] == ["Persistence", "Ego persistence", "Vacuous"]
 
 
 @pytest.mark.slow
@@ -154,6 +273,7 @@ def test_pipeline_runs_and_resumes(toy_dataset, tmp_path):
                 "trainer.limit_test_batches=1.0",
             ],
             "models": ["prednet"],
+            "baselines": ["persistence", "vacuous"],
             "report": {"sequences": [0]},
         },
         preset,
@@ -161,6 +281,10 @@ def test_pipeline_runs_and_resumes(toy_dataset, tmp_path):
     first = Pipeline(str(preset)).run()
     table = Path(first["report"]) / "table1.md"
     assert "PredNet" in table.read_text()
+    assert "| Persistence | 0 |" in table.read_text() and "| Vacuous | 0 |" in table.read_text()
+    scored = tmp_path / "out/baselines/persistence/test_metrics.json"
     stamp = (tmp_path / "out/runs/prednet/recursive/metrics.json").stat().st_mtime
+    base_stamp = scored.stat().st_mtime
     Pipeline(str(preset)).run()  # everything is done already: nothing is retrained
     assert (tmp_path / "out/runs/prednet/recursive/metrics.json").stat().st_mtime == stamp
+    assert scored.stat().st_mtime == base_stamp  # nor scored again

@@ -15,6 +15,9 @@ extra_generate: []
 train:
   - experiment=demo
 models: [double_prong, mim, predrnnpp, prednet]
+# Scored on the same test windows by the same metrics, into <out>/baselines/<name>/
+# (docs/baselines.md); rows of Table I and dashed curves of Figure 4.
+baselines: [persistence, ego_persistence, vacuous]
 # Narrower networks than the paper's (same architectures and code paths): the paper sizes are
 # 1.9M / 6.8M / 1.8M / 1.2M parameters (README), too slow to train in minutes on 2 CPU cores.
 model_overrides:

@@ -13,5 +13,8 @@ extra_generate: [source.num_segments=1000]
 train:               # python -m dpocc.train overrides, both stages
   - experiment=paper
 models: [double_prong, mim, predrnnpp, prednet]
+# Scored on the same test windows by the same metrics, into <out>/baselines/<name>/
+# (docs/baselines.md); rows of Table I and dashed curves of Figure 4.
+baselines: [persistence, ego_persistence, vacuous]
 report:
   sequences: [0, 10, 20]
