@@ -169,7 +169,7 @@ def evaluate_baseline(
         data_root: dataset directory (``manifest.json``, format version 2).
         out_dir: where ``<split>_metrics.json`` and ``.csv`` go (created).
         split: ``test`` or ``val``.
-        extrap_start: number of input frames (SPEC: 5); the rest of each window is predicted.
+        extrap_start: number of input frames (the paper: 5); the rest of each window is predicted.
         batch_size: windows per batch (does not change the results).
         step_seconds: time between frames (10 Hz: 0.1 s), for the CSV's time column.
 
