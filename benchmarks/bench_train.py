@@ -47,6 +47,7 @@ def write_dataset(root: Path, size: int, segments: int, frames: int, seq: int) -
                 masses,
                 mask,
                 timestamps=list(range(frames)),
+                poses=np.broadcast_to(np.eye(4), (frames, 4, 4)),
                 segment_hash="bench",
             )
         )
