@@ -427,7 +427,8 @@ def test_released_predrnnpp_matches_a_reference_from_the_equations(channels_last
 @pytest.mark.parametrize("channels_last", [False, True])
 def test_released_mim_matches_a_reference_from_the_equations(channels_last, inputs):
     torch.manual_seed(0)
-    model = _lively_double(MIM(16, 16, 3, 4, 3, channels_last=channels_last, output="paper"), seed=4)
+    net = MIM(16, 16, 3, 4, 3, channels_last=channels_last, output="paper")
+    model = _lively_double(net, seed=4)
     masses, _ = inputs(t=5, dtype=torch.float64)
     with torch.no_grad():
         ours = model(masses).masses
