@@ -13,6 +13,9 @@ defaults:
   - debug: null
 
 seed: 0
+# CPU threads of torch: auto picks the faster count from measured training steps and changes it
+# when the machine gets busy (dpocc/threads.py); an integer fixes it (bit-reproducible on CPU).
+threads: auto
 # Where this run writes config.yaml, checkpoints/, tb/ and metrics.json. Under Hydra it is the
 # job's output directory (hydra.run.dir / hydra.sweep.subdir below).
 run_dir: ${hydra:runtime.output_dir}

@@ -209,6 +209,8 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
                 ax.plot(t, mean, marker="o", ms=3, label=r["label"])
                 ax.fill_between(t, mean - se, mean + se, alpha=0.2)
         ax.set_xlabel("prediction time (s)")
+        if key != "dynamic_mse":  # the vacuous rows sit far above the rest
+            ax.set_yscale("log")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)

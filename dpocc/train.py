@@ -28,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from dpocc.data import OccupancyDataModule
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import ShardError, load_manifest
+from dpocc.threads import ThreadTunerCallback, configure_threads
 
 __all__ = ["ConfigError", "build", "load_init_weights", "main", "train", "validate_config"]
 
@@ -85,6 +86,11 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
             f"stage.extrap_start must be null (teacher forcing) or an integer in [1, "
             f"sequence_length - 1] = [1, {seq - 1}], got {es!r}"
         )
+    threads = cfg.get("threads", "auto")
+    if threads != "auto" and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ConfigError(f"threads must be 'auto' or an integer >= 1, got {threads!r}")
     if cfg.stage.lr is None or float(cfg.stage.lr) <= 0:
         raise ConfigError(f"stage.lr must be > 0, got {cfg.stage.lr!r}")
     if _is_multirun() and _uses_ddp(cfg.trainer):
@@ -185,9 +191,15 @@ def build(cfg: DictConfig) -> tuple[OccupancyDataModule, OccupancyForecaster, L.
     )
     if cfg.get("init_from"):
         load_init_weights(module, cfg.init_from)
+    callbacks = _instantiate_dict(cfg.get("callbacks"))
+    threads = cfg.get("threads", "auto")
+    if threads == "auto":
+        callbacks.append(ThreadTunerCallback())
+    else:
+        configure_threads(threads)
     trainer = hydra.utils.instantiate(
         cfg.trainer,
-        callbacks=_instantiate_dict(cfg.get("callbacks")),
+        callbacks=callbacks,
         logger=_instantiate_dict(cfg.get("logger")) or False,
         default_root_dir=str(cfg.run_dir),
     )

@@ -1,17 +1,20 @@
 # @package _global_
-# `make demo`'s training settings: a few minutes per network on a 2-core CPU. The paper's values
-# are in experiment/paper.yaml (SPEC section 6); everything here is reduced on purpose.
-demo_lr:             # larger than the paper's 1e-4 / 1e-5: only a few hundred steps here
+# `make demo`'s training settings: minutes per network on a 2-core CPU. The paper's values are in
+# experiment/paper.yaml; everything here is reduced on purpose, and chosen from measurements
+# (experiments/demo/README.md).
+demo_lr:             # larger than the paper's 1e-4 / 1e-5: only tens of steps here
   one_step: 1.0e-3
-  recursive: 3.0e-4
+  recursive: 1.0e-3
 stage:
   lr: ${demo_lr.${stage.name}}
-  max_epochs: 3
+  max_epochs: 2
 data:
   batch_size: 4
-  samples_per_epoch: 48
+  samples_per_epoch: 160  # 40 steps per epoch; conf/pipeline/demo.yaml gives the slower networks fewer
   val_limit: 16      # the first 16 validation windows
   num_workers: 0
+model:
+  checkpoint: false  # at the demo's size memory is no concern, and recomputing costs ~40 %
 trainer:
   log_every_n_steps: 4
   num_sanity_val_steps: 0

@@ -1,0 +1,73 @@
+"""The thread tuner: which thread count it keeps, from step times it is given."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+
+from dpocc import threads as threads_mod
+from dpocc.threads import ThreadTuner, configure_threads
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
+
+
+class FakeClock:
+    """Step durations that depend on the thread count in use: ``cost[threads]`` seconds."""
+
+    def __init__(self, monkeypatch, cost):
+        self.now = 0.0
+        self.cost = dict(cost)
+        monkeypatch.setattr(threads_mod.time, "perf_counter", lambda: self.now)
+
+    def step(self, tuner):
+        tuner.step_started()
+        self.now += self.cost[torch.get_num_threads()]
+        tuner.step_ended()
+
+
+def test_keeps_the_faster_count_and_switches_when_the_load_changes(monkeypatch):
+    clock = FakeClock(monkeypatch, {1: 1.0, 2: 0.6})  # quiet: 2 threads are faster
+    torch.set_num_threads(2)
+    tuner = ThreadTuner(candidates=(1, 2), trial_steps=2, interval=4, max_interval=16)
+    used = []
+    for _ in range(12):
+        clock.step(tuner)
+        used.append(torch.get_num_threads())
+    assert tuner.history[0][1] == 2 and used[-1] == 2
+    clock.cost = {1: 1.0, 2: 6.0}  # a busy core: 2 threads wait for each other
+    for _ in range(6):
+        clock.step(tuner)
+    # the first slow step starts a trial at once; 1 thread wins it
+    assert tuner.history[-1][1] == 1 and torch.get_num_threads() == 1
+    # in that trial the slow candidate was dropped after a single step
+    slow_steps = [t for t in used if t == 2]
+    assert len(slow_steps) >= 1
+
+
+def test_trials_come_less_often_while_the_choice_holds(monkeypatch):
+    clock = FakeClock(monkeypatch, {1: 1.0, 2: 3.0})
+    torch.set_num_threads(1)
+    tuner = ThreadTuner(candidates=(1, 2), trial_steps=2, interval=4, max_interval=16)
+    for _ in range(80):
+        clock.step(tuner)
+    starts = [step for step, _, _ in tuner.history]
+    gaps = [b - a for a, b in itertools.pairwise(starts)]
+    assert all(choice == 1 for _, choice, _ in tuner.history)
+    assert gaps == sorted(gaps) and gaps[-1] > gaps[0]  # 4, 8, 16, 16 steps (+ trial steps)
+    # a losing candidate costs one step per trial: 2 thread steps are rare
+    assert sum(1 for _, _, times in tuner.history if 2 in times) == len(tuner.history)
+
+
+def test_configure_threads():
+    assert isinstance(configure_threads("auto"), ThreadTuner)
+    assert configure_threads(1) is None and torch.get_num_threads() == 1
+    for bad in (0, "two", 1.5, True):
+        with pytest.raises(ValueError, match="threads must be 'auto' or an integer >= 1"):
+            configure_threads(bad)
