@@ -3,14 +3,16 @@
     python benchmarks/bench_contention.py                        # demo MIM, the project default
     python benchmarks/bench_contention.py --threads 1 2 auto     # compare thread settings
     python benchmarks/bench_contention.py --model double_prong --steps 8
+    python benchmarks/bench_contention.py --model mim --hidden 8 --size 32 --threads 2 --alone
 
-A training step loop (forward, loss, backward, Adam) of one network at the demo's sizes (48 x 48
-grid, 20-frame windows, batch 4, random eOGM-like masses) runs for ``--steps`` steps, first on a
-quiet machine, then beside one process that keeps a core busy (``yes > /dev/null``), for each
-thread setting given. ``auto`` is the project default (:class:`dpocc.threads.ThreadTuner`, which
-picks torch's intra-op thread count from measured step times); a number fixes the thread count.
-It prints seconds per step alone and beside the busy process, and their ratio (target: <= 2.5x
-for the default: a run slows down at most in proportion to the load).
+A training step loop (forward, loss, backward, Adam) of one network at the demo's widths (a
+48 x 48 grid by default, 20-frame windows, batch 4, random eOGM-like masses) runs for
+``--steps`` steps, first on a quiet machine, then beside one process that keeps a core busy
+(``yes > /dev/null``), for each thread setting given. ``auto`` is the project default
+(:class:`dpocc.threads.ThreadTuner`, which picks torch's intra-op thread count from measured
+step times); a number fixes the thread count. It prints seconds per step alone and beside the
+busy process, and their ratio (target: <= 2.5x for the default: a run slows down at most in
+proportion to the load).
 
 Each setting runs in its own process, so thread pools and OpenMP state never carry over.
 """
@@ -29,25 +31,26 @@ import torch
 MODELS = ("mim", "double_prong", "predrnnpp", "prednet")
 
 
-def build_net(model: str, size: int) -> torch.nn.Module:
+def build_net(model: str, size: int, hidden: int) -> torch.nn.Module:
+    """The demo preset's narrow networks (``hidden``: channels of MIM and PredRNN++)."""
     from dpocc.models import MIM, DoubleProng, PredNet, PredRNNpp
 
     if model == "mim":
-        return MIM(height=size, width=size, hidden_channels=12, checkpoint=True)
+        return MIM(height=size, width=size, hidden_channels=hidden)
     if model == "predrnnpp":
-        return PredRNNpp(hidden_channels=12, kernel_size=3, checkpoint=True)
+        return PredRNNpp(hidden_channels=hidden, kernel_size=3)
     if model == "prednet":
         return PredNet(stack_sizes=(2, 16, 24))
     return DoubleProng(static_stack_sizes=(2, 16, 32), dynamic_stack_sizes=(2, 16))
 
 
-def worker(model: str, threads: str, steps: int, size: int, batch: int) -> dict:
+def worker(model: str, threads: str, steps: int, size: int, batch: int, hidden: int) -> dict:
     """Run the step loop in this process; return seconds per step and the threads used."""
     from dpocc.forecaster import OccupancyForecaster
     from dpocc.threads import ThreadTuner
 
     torch.manual_seed(0)
-    module = OccupancyForecaster(build_net(model, size), sequence_length=20, lr=1e-3)
+    module = OccupancyForecaster(build_net(model, size, hidden), sequence_length=20, lr=1e-3)
     opt = module.configure_optimizers()
     gen = torch.Generator().manual_seed(0)
     occ = (torch.rand(batch, 20, size, size, generator=gen) < 0.1).float() * 0.95
@@ -84,6 +87,7 @@ def measure(args: argparse.Namespace, threads: str, busy: bool) -> dict:
     try:
         cmd = [sys.executable, __file__, "--worker", threads, "--model", args.model]
         cmd += ["--steps", str(args.steps), "--size", str(args.size), "--batch", str(args.batch)]
+        cmd += ["--hidden", str(args.hidden)]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         return json.loads(out.strip().splitlines()[-1])
     finally:
@@ -99,10 +103,13 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=12)
     p.add_argument("--size", type=int, default=48)
     p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--hidden", type=int, default=12, help="channels of MIM and PredRNN++")
+    p.add_argument("--alone", action="store_true", help="only the quiet-machine measurement")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker is not None:
-        print(json.dumps(worker(args.model, args.worker, args.steps, args.size, args.batch)))
+        res = worker(args.model, args.worker, args.steps, args.size, args.batch, args.hidden)
+        print(json.dumps(res))
         return
     print(
         f"{args.model}, {args.size} x {args.size}, batch {args.batch}, {args.steps} steps, "
@@ -112,6 +119,9 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for threads in args.threads:
         alone = measure(args, threads, busy=False)
+        if args.alone:
+            print(f"| {threads} | {alone['s_per_step']:.3f} | | | |", flush=True)
+            continue
         loaded = measure(args, threads, busy=True)
         ratio = loaded["s_per_step"] / alone["s_per_step"]
         used = sorted(set(loaded["threads"]))
