@@ -10,7 +10,7 @@ stage:
   max_epochs: 2
 data:
   batch_size: 4
-  samples_per_epoch: 160  # 40 steps per epoch; conf/pipeline/demo.yaml gives the slower networks fewer
+  samples_per_epoch: 120  # 30 steps per epoch; conf/pipeline/demo.yaml gives the slower networks fewer
   val_limit: 16      # the first 16 validation windows
   num_workers: 0
 model:
@@ -18,6 +18,6 @@ model:
 trainer:
   log_every_n_steps: 4
   num_sanity_val_steps: 0
-figure_every_n_epochs: 1
+figure_every_n_epochs: 0  # the report draws the figures; each TensorBoard figure costs seconds
 callbacks:
   progress: null     # no live bar: the demo log stays readable

@@ -6,13 +6,9 @@ out: outputs/demo
 data_root: null
 generate:
   - grid=demo                      # 32 x 32 cells of 0.75 m (24 m square)
-  - source.num_segments=12
+  - source.num_segments=11
   - source.frames_per_segment=100  # 10 s segments: 5 non-overlapping test windows each
   - source.lidar.columns=1024      # fewer LiDAR columns than Waymo's 2650
-  # Scenery and traffic within 50 m of the ego only (the grid reaches 17 m): 1.7x faster.
-  - source.scene.decoration_radius_m=40
-  - source.agents.active_radius_m=50
-  - source.agents.spawn_min_radius_m=40
   - workers=2
   # 6 test segments = 30 test windows, so standard errors stay near or under 10 % of the means.
   - "dataset.split.fractions={train:0.4,val:0.1,test:0.5}"
@@ -26,13 +22,13 @@ models: [double_prong, mim, predrnnpp, prednet]
 baselines: [persistence, ego_persistence, vacuous]
 # Narrower networks than the paper's (same architectures and code paths): the paper sizes are
 # 1.9M / 6.9M / 1.6M / 1.2M parameters (README), too slow to train in minutes on 2 CPU cores.
-# Steps per stage: 80 (2 epochs of 160 windows, batch 4) for the PredNets; the recurrent
-# baselines cost about 1.6x more per step (1.3-1.4 s against 0.82 s for the double prong here) and
-# get 40 (experiments/demo/README.md).
+# Steps per stage: 60 (2 epochs of 120 windows, batch 4) for the PredNets; the recurrent
+# baselines cost 1.6-1.7x more per step (1.3-1.4 s against 0.82 s for the double prong here) and
+# get 24 (experiments/demo/README.md).
 model_overrides:
   double_prong: ["model.static_stack_sizes=[2,16,32]", "model.dynamic_stack_sizes=[2,16]"]
-  mim: [model.hidden_channels=8, model.height=null, model.width=null, data.samples_per_epoch=80]
-  predrnnpp: [model.hidden_channels=8, model.kernel_size=3, data.samples_per_epoch=80]
+  mim: [model.hidden_channels=8, model.height=null, model.width=null, data.samples_per_epoch=48]
+  predrnnpp: [model.hidden_channels=8, model.kernel_size=3, data.samples_per_epoch=48]
   prednet: ["model.stack_sizes=[2,16,24]"]
 report:
   sequences: [0, 3]

@@ -46,10 +46,13 @@ OUTPUTS = ("residual", "paper")
   (docs/models.md, "Output head").
 """
 
-RESIDUAL_FLOOR = 1e-2
+RESIDUAL_FLOOR = 1e-3
 """Mass added to each of m(O), m(F), m(Theta) of the base frame before its logarithm in
-:func:`residual_masses`: bounds the logits (a base mass of 0 gives log(0.01) = -4.6), so a
-correction of a few units can still move any cell to any mass."""
+:func:`residual_masses`. It bounds the logits (a base mass of 0 gives log(0.001) = -6.9), so a
+finite correction moves any cell to any mass; and it is small, so persistence holds nearly
+exactly under recursion (a zero correction fed back 15 times moves a vacuous cell to
+m(O) = m(F) = 0.015, against 0.12 with a floor of 0.01: mass that the double prong's fusion would
+otherwise take as evidence)."""
 
 
 @dataclass
@@ -99,7 +102,7 @@ def residual_masses(delta: Tensor, base: Tensor, floor: float = RESIDUAL_FLOOR) 
     With ``b = (m(O), m(F), m(Theta))`` of ``base`` (``m(Theta) = 1 - m(O) - m(F)``), the result
     is ``softmax(log(b + floor) + (delta_O, delta_F, 0))`` over the three focal sets, returned as
     ``(m(O), m(F))``. ``delta = 0`` gives ``(b + floor) / (1 + 3 floor)``: the base frame, pulled
-    slightly towards the vacuous mass. The result is a valid mass for any ``delta``, and its
+    very slightly towards the uniform mass. The result is a valid mass for any ``delta``, and its
     gradient with respect to ``delta`` is nowhere zero (``d m(A) / d delta_A = m(A) (1 - m(A))``;
     in float32 it rounds to zero only once one logit leads the others by more than about 16).
 
