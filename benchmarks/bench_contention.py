@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -82,6 +83,10 @@ def worker(model: str, threads: str, steps: int, size: int, batch: int, hidden: 
     return {"s_per_step": (time.perf_counter() - t0) / steps, "threads": used}
 
 
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)  # runs the finally blocks: the busy process is stopped
+
+
 def measure(args: argparse.Namespace, threads: str, busy: bool) -> dict:
     hog = subprocess.Popen(["yes"], stdout=subprocess.DEVNULL) if busy else None
     try:
@@ -100,13 +105,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--model", default="mim", choices=MODELS)
     p.add_argument("--threads", nargs="+", default=["auto"], help="auto and/or thread counts")
-    p.add_argument("--steps", type=int, default=12)
+    p.add_argument("--steps", type=int, default=24)
     p.add_argument("--size", type=int, default=48)
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--hidden", type=int, default=12, help="channels of MIM and PredRNN++")
     p.add_argument("--alone", action="store_true", help="only the quiet-machine measurement")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     if args.worker is not None:
         res = worker(args.model, args.worker, args.steps, args.size, args.batch, args.hidden)
         print(json.dumps(res))

@@ -82,7 +82,7 @@ class ThreadTuner:
         self,
         candidates: Sequence[int] | None = None,
         trial_steps: int = 2,
-        interval: int = 16,
+        interval: int = 32,
         max_interval: int = 256,
         slowdown: float = 2.0,
     ) -> None:
@@ -118,8 +118,9 @@ class ThreadTuner:
         self.threads = threads
 
     def _start_trial(self) -> None:
-        # The current count first: no switch for the first steps of a trial.
-        self._queue = sorted(self.candidates, key=lambda c: c != self.threads)
+        # Fewest threads first: the count that suffers from a busy core then meets a best time
+        # to lose against after a single step, and a quiet machine loses two steps at most.
+        self._queue = list(self.candidates)
         self._times = {}
         self._left = self.trial_steps
         self._set(self._queue[0])

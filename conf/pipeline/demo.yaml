@@ -23,8 +23,8 @@ baselines: [persistence, ego_persistence, vacuous]
 # Narrower networks than the paper's (same architectures and code paths): the paper sizes are
 # 1.9M / 6.9M / 1.6M / 1.2M parameters (README), too slow to train in minutes on 2 CPU cores.
 # Steps per stage: 60 (2 epochs of 120 windows, batch 4) for the PredNets; the recurrent
-# baselines cost 1.6-1.7x more per step (1.3-1.4 s against 0.82 s for the double prong here) and
-# get 24 (experiments/demo/README.md).
+# baselines cost 1.2-1.7x more per step than the double prong here and get 24
+# (experiments/demo/README.md).
 model_overrides:
   double_prong: ["model.static_stack_sizes=[2,16,32]", "model.dynamic_stack_sizes=[2,16]"]
   mim: [model.hidden_channels=8, model.height=null, model.width=null, data.samples_per_epoch=48]
