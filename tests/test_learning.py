@@ -2,9 +2,10 @@
 
 The demo's own preset (``conf/pipeline/demo.yaml``: grid, network widths) and training settings
 (``experiment=demo``: Adam, learning rate, batch size) on a small simulated dataset. Each network
-trains stage 1 for a few tens of steps; its loss must fall and its prediction must beat the
-vacuous one. Before the residual output head, PredNet and PredRNN++ ended at the vacuous mass
-(docs/models.md, "Output head").
+trains stage 1 for a few tens of steps; its loss on fixed training windows must fall below
+that of its start (persistence) and its prediction must beat the vacuous one. Before the
+residual output head, PredNet and PredRNN++ ended at the vacuous mass (docs/models.md, "Output
+head").
 """
 
 from __future__ import annotations
@@ -80,15 +81,18 @@ def test_short_demo_training_learns(demo_data, model):
     module = _module(model, demo_data)
     opt = module.configure_optimizers()
     gen = torch.Generator().manual_seed(0)
-    losses = []
+    probe = _batch(train, range(0, len(train), max(1, len(train) // 8)))  # fixed windows
+    with torch.no_grad():
+        before = module._loss(probe)[0].item()  # the residual head starts at persistence
     for _ in range(STEPS):
         batch = _batch(train, torch.randint(len(train), (4,), generator=gen).tolist())
         loss, _ = module._loss(batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(loss.item())
-    assert sum(losses[-6:]) < sum(losses[:6]), losses
+    with torch.no_grad():
+        after = module._loss(probe)[0].item()
+    assert after < before, (before, after)
     held_out = _batch(val, range(0, len(val), max(1, len(val) // 4)))
     with torch.no_grad():
         pred = module.predict_masses(held_out)
