@@ -71,3 +71,17 @@ def test_configure_threads():
     for bad in (0, "two", 1.5, True):
         with pytest.raises(ValueError, match="threads must be 'auto' or an integer >= 1"):
             configure_threads(bad)
+
+
+def test_train_config_refuses_a_bad_thread_count():
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from dpocc.train import ConfigError, validate_config
+
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(str(conf), version_base="1.3"):
+        cfg = compose("train", overrides=["threads=0", "data.root=/nonexistent", "run_dir=/tmp/x"])
+    with pytest.raises(ConfigError, match="threads must be 'auto' or an integer >= 1, got 0"):
+        validate_config(cfg)
