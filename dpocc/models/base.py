@@ -113,13 +113,14 @@ def residual_masses(delta: Tensor, base: Tensor, floor: float = RESIDUAL_FLOOR) 
         floor: see :data:`RESIDUAL_FLOOR`.
 
     Returns:
-        ``(..., 2, H, W)`` valid masses in ``delta``'s dtype (computed in at least float32).
+        ``(..., 2, H, W)`` valid masses in ``delta``'s dtype promoted to at least float32.
     """
     work = torch.promote_types(delta.dtype, torch.float32)
     b = base.to(work).clamp(0.0, 1.0)
     theta = (1.0 - b.sum(dim=-3, keepdim=True)).clamp_min(0.0)
     logits = torch.cat([torch.log(b + floor) + delta.to(work), torch.log(theta + floor)], dim=-3)
-    return torch.softmax(logits, dim=-3).narrow(-3, 0, 2).to(delta.dtype)
+    # Kept in float32 under autocast: bf16 rounding of m(O) and m(F) alone can exceed 1 in sum.
+    return torch.softmax(logits, dim=-3).narrow(-3, 0, 2)
 
 
 def check_output(value: object, owner: str) -> str:
