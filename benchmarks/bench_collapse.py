@@ -30,7 +30,7 @@ from omegaconf import OmegaConf
 from dpocc.data import OccupancyDataModule
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.models import DoubleProng, PredNet
-from dpocc.train import validate_config
+from dpocc.train import build as build_run
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -57,20 +57,7 @@ def build(model: str, output: str, data: Path) -> tuple[OccupancyForecaster, Occ
     ]
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
-    validate_config(cfg)
-    module = OccupancyForecaster(
-        net=OmegaConf.to_container(cfg.model, resolve=True),
-        sequence_length=cfg.stage.sequence_length,
-        extrap_start=cfg.stage.extrap_start,
-        alpha=cfg.loss.alpha,
-        lr=cfg.stage.lr,
-    )
-    dm = OccupancyDataModule(
-        root=data,
-        batch_size=cfg.data.batch_size,
-        samples_per_epoch=cfg.data.samples_per_epoch,
-        seed=cfg.seed,
-    )
+    dm, module, _ = build_run(cfg)  # the training command's own construction
     dm.setup("fit")
     return module, dm
 

@@ -22,7 +22,7 @@ from omegaconf import OmegaConf
 from dpocc import evidential
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import ShardDataset
-from dpocc.train import validate_config
+from dpocc.train import build
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 PRESET = OmegaConf.load(CONF / "pipeline" / "demo.yaml")
@@ -53,14 +53,9 @@ def _module(model: str, data: Path) -> OccupancyForecaster:
     ]
     with initialize_config_dir(str(CONF), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
-    validate_config(cfg)
     assert cfg.model.output == "residual"
-    return OccupancyForecaster(
-        OmegaConf.to_container(cfg.model, resolve=True),
-        sequence_length=cfg.stage.sequence_length,
-        alpha=cfg.loss.alpha,
-        lr=cfg.stage.lr,
-    )
+    _, module, _ = build(cfg)  # the training command's own construction
+    return module
 
 
 def _batch(ds: ShardDataset, indices) -> dict[str, torch.Tensor]:
