@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dpocc.eogm import EogmConfig, GridSpec, ego_footprint_mask, split_static_dynamic
+from dpocc.eogm import EogmConfig, GridSpec, ego_footprint_mask
 from dpocc.eogm.toy import ToySource
+from dpocc.evidential import split_static_dynamic
 from dpocc.generate import generate_dataset
 from dpocc.shards import MANIFEST_NAME, ShardDataset, ShardError, load_manifest
 

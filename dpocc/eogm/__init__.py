@@ -4,7 +4,6 @@ SPEC sections 1-3. Masses are ``(..., 2, H, W)`` with channel 0 = m(O), channel 
 are indexed ``[row = y, col = x]`` with the ego vehicle at the centre.
 """
 
-from dpocc.eogm.dynamic import split_static_dynamic
 from dpocc.eogm.fusion import TemporalFilter, warp_masses
 from dpocc.eogm.grid import EGO_FOOTPRINT, GridSpec, ego_footprint_mask
 from dpocc.eogm.ground import GroundConfig, GroundSegmenter
@@ -36,7 +35,6 @@ __all__ = [
     "moving_boxes",
     "points_in_boxes",
     "process_segment",
-    "split_static_dynamic",
     "to_float16_masses",
     "warp_masses",
 ]

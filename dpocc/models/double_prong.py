@@ -1,7 +1,7 @@
 """The double-prong network (paper section III-C, SPEC section 5).
 
 The input eOGMs are split by the dynamic mask ``M_d`` into static eOGMs ``m * (1 - M_d)`` and
-dynamic eOGMs ``m * M_d`` (SPEC section 3 step 7; :func:`dpocc.eogm.split_static_dynamic`). A
+dynamic eOGMs ``m * M_d`` (SPEC section 3 step 7; :func:`dpocc.evidential.split_static_dynamic`). A
 static prong, PredNet with stack sizes ``(2, 48, 96)``, predicts the static eOGMs; a dynamic
 prong, PredNet ``(2, 48)`` with a 2-dilated second layer, predicts the dynamic eOGMs. The two
 predictions of the same frame are fused with Dempster's rule (:func:`dpocc.evidential.combine`)
@@ -23,8 +23,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from dpocc.eogm import split_static_dynamic
-from dpocc.evidential import combine
+from dpocc.evidential import combine, split_static_dynamic
 from dpocc.models.base import Forecaster, Prediction
 from dpocc.models.prednet import PredNet
 

@@ -15,10 +15,10 @@ from dpocc.eogm import (
     EogmPipeline,
     GridSpec,
     process_segment,
-    split_static_dynamic,
     to_float16_masses,
 )
 from dpocc.eogm.toy import ToyBox, ToyScene
+from dpocc.evidential import split_static_dynamic
 from dpocc.sources.frame import ObjectType
 
 VEH = int(ObjectType.VEHICLE)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from dpocc import evidential
-from dpocc.eogm import split_static_dynamic
+from dpocc.evidential import split_static_dynamic
 from dpocc.models import DoubleProng, PredNet
 from dpocc.models.base import RESIDUAL_FLOOR
 
