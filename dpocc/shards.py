@@ -13,8 +13,13 @@ A segment directory is written under a temporary name and renamed into place whe
 the manifest is replaced atomically at the end of a run: an interrupted run never leaves a
 half-written shard under a final name, and a re-run resumes by skipping the segments already
 done. :class:`ShardDataset` opens shards with ``np.load(mmap_mode="r")`` and checks each one
-(size, array header, checksum) the first time it is used; a broken shard raises
-:class:`ShardError` naming the file, and the other segments stay readable.
+(size, array header, checksum, values) the first time it is used; a broken shard raises
+:class:`ShardError` naming the file (and the frame, for a bad value), and the other segments stay
+readable. Valid values: finite masses with ``m(O) >= 0``, ``m(F) >= 0``, ``m(O) + m(F) <= 1``
+(within :data:`MASS_TOLERANCE`), a mask of 0 and 1, finite poses.
+
+``python -m dpocc.shards verify DATASET`` (or ``dpocc-verify DATASET``) checks every shard of a
+dataset and prints what is broken.
 
 Windows (SPEC section 4): the split is by segment; a training window lies inside a run of at
 least ``min_run`` consecutive frames with a non-empty dynamic mask; validation windows overlap
@@ -31,7 +36,7 @@ import re
 import shutil
 import uuid
 import zlib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,24 +44,32 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from dpocc.errors import DpoccError
+
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "MANIFEST_NAME",
+    "MASS_TOLERANCE",
     "SPLITS",
     "ShardDataset",
     "ShardError",
     "assign_splits",
     "build_manifest",
     "check_segment",
+    "check_values",
     "config_hash",
+    "empty_splits",
     "eval_windows",
     "load_manifest",
+    "main",
     "read_segment_record",
     "remove_stale_temporaries",
     "segment_dir_name",
     "train_windows",
     "verify_dataset",
+    "verify_main",
+    "verify_segments",
     "write_manifest",
     "write_segment",
 ]
@@ -73,7 +86,14 @@ _TMP_PREFIX = ".tmp-"
 _OLD_PREFIX = ".old-"
 
 
-class ShardError(ValueError):
+MASS_TOLERANCE = 2.0**-10
+"""Slack of the mass bounds checked in shards: the float16 machine epsilon. Rounding valid masses
+to float16 moves each by at most 2^-12 (below 1), so any valid mass stored to the nearest float16
+passes; the generator's masses meet the bounds exactly (:func:`dpocc.eogm.to_float16_masses`)."""
+_CHECK_CHUNK = 1 << 22  # values per chunk of the value check (8 MB of float16)
+
+
+class ShardError(DpoccError, ValueError):
     """A dataset directory, manifest or shard is missing, broken or does not match."""
 
 
@@ -233,6 +253,8 @@ def write_segment(
             f"segment {name!r}: poses must be {(f, 4, 4)} finite world_from_vehicle matrices, "
             f"got shape {poses.shape}"
         )
+    check_values("masses", masses, f"segment {name!r}")
+    check_values("mask", mask, f"segment {name!r}")
     seg_root = Path(root) / SEGMENTS_DIR
     seg_root.mkdir(parents=True, exist_ok=True)
     dirname = segment_dir_name(name)
@@ -290,21 +312,55 @@ def read_segment_record(root: str | Path, name: str) -> dict[str, Any] | None:
     return rec
 
 
-def check_segment(root: str | Path, record: Mapping[str, Any], verify: str = "checksum") -> None:
-    """Check a segment's files against its record.
+def check_segment(
+    root: str | Path,
+    record: Mapping[str, Any],
+    verify: str = "checksum",
+    grid: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Check a segment's files against its record and their values (:func:`check_values`).
 
     Args:
         root: dataset directory.
-        record: the segment's entry in the manifest (or its ``segment.json``).
-        verify: ``"checksum"`` (size, header and CRC-32) or ``"size"`` (size and header).
+        record: the segment's entry in the manifest (or its ``segment.json``), with ``name``.
+        verify: ``"checksum"`` (size, header, CRC-32 and values) or ``"size"`` (size, header and
+            values).
+        grid: ``(H, W)`` the shards must have (the manifest's grid), or None.
+
+    Returns:
+        The memory-mapped ``masses``, ``mask`` and ``poses``.
 
     Raises:
         ShardError: naming the file and what is wrong.
     """
     if verify not in ("checksum", "size"):
         raise ValueError(f"verify must be 'checksum' or 'size', got {verify!r}")
-    for key in ARRAYS:
-        _open_checked(Path(root), record, key, verify)
+    root = Path(root)
+    masses, mask, poses = (_open_checked(root, record, key, verify) for key in ARRAYS)
+    _check_frames(root, record, masses, mask, poses, grid)
+    return masses, mask, poses
+
+
+def _check_frames(
+    root: Path,
+    record: Mapping[str, Any],
+    masses: np.ndarray,
+    mask: np.ndarray,
+    poses: np.ndarray,
+    grid: tuple[int, int] | None,
+) -> None:
+    h, w = grid if grid is not None else masses.shape[2:]
+    if masses.shape[1:] != (2, h, w) or mask.shape[1:] != (h, w):
+        raise ShardError(
+            f"{root / record['dir']}: shards are {masses.shape[2:]} cells, the manifest "
+            f"grid is {(h, w)}"
+        )
+    counts = (masses.shape[0], mask.shape[0], poses.shape[0])
+    if any(c != record["frames"] for c in counts) or poses.shape[1:] != (4, 4):
+        raise ShardError(
+            f"{root / record['dir']}: shards hold {' / '.join(map(str, counts))} "
+            f"frames (masses / mask / poses), the manifest records {record['frames']}"
+        )
 
 
 def _open_checked(root: Path, record: Mapping[str, Any], key: str, verify: str) -> np.ndarray:
@@ -331,7 +387,86 @@ def _open_checked(root: Path, record: Mapping[str, Any], key: str, verify: str) 
             raise ShardError(
                 f"{path}: corrupted: CRC-32 {crc:08x} differs from the recorded {info['crc32']:08x}"
             )
+    check_values(key, arr, str(path))
     return arr
+
+
+def check_values(key: str, array: np.ndarray, where: str) -> None:
+    """Check the values of one shard array; a cheap vectorized pass when they are valid.
+
+    Args:
+        key: ``"masses"`` (finite, ``m(O) >= 0``, ``m(F) >= 0``, ``m(O) + m(F) <= 1``, each within
+            :data:`MASS_TOLERANCE`), ``"mask"`` (0 or 1) or ``"poses"`` (finite).
+        array: the ``(F, ...)`` array (a memory map is read once, in chunks of frames).
+        where: what to name in the error (the file, or the segment being written).
+
+    Raises:
+        ShardError: ``"<where>: frame <t>: ..."`` with the first bad frame and cell, its values,
+            and how many frames are bad.
+    """
+    if key == "masses":
+        _check_masses(array, where)
+    elif key == "mask":
+        if array.size and int(array.max()) > 1:
+            per_frame = array.reshape(len(array), -1).max(axis=1)
+            bad = np.flatnonzero(per_frame > 1)
+            t = int(bad[0])
+            r, c = np.unravel_index(int(np.argmax(array[t])), array.shape[1:])
+            raise ShardError(
+                f"{where}: frame {t}: dynamic mask value {int(array[t, r, c])} at row {r}, col "
+                f"{c} (a mask holds 0 or 1); {len(bad)} of {len(array)} frames hold such values; "
+                f"the data is at fault: regenerate the segment"
+            )
+    elif key == "poses":
+        finite = np.isfinite(array).reshape(len(array), -1).all(axis=1)
+        if not finite.all():
+            bad = np.flatnonzero(~finite)
+            raise ShardError(
+                f"{where}: frame {int(bad[0])}: the ego pose is not finite; {len(bad)} of "
+                f"{len(array)} frames have such poses; the data is at fault: regenerate the segment"
+            )
+
+
+def _invalid_masses(masses: np.ndarray) -> np.ndarray:
+    """``(F, H, W)`` True where the ``(F, 2, H, W)`` masses are not valid (NaN included)."""
+    m = np.asarray(masses, dtype=np.float32)
+    o, f = m[:, 0], m[:, 1]
+    tol = np.float32(MASS_TOLERANCE)
+    return ~((o >= -tol) & (f >= -tol) & (o + f <= 1 + tol))
+
+
+def _check_masses(masses: np.ndarray, where: str) -> None:
+    frames = len(masses)
+    step = max(1, _CHECK_CHUNK // max(1, int(np.prod(masses.shape[1:]))))
+    tol = MASS_TOLERANCE
+    first: tuple[int, int, int, float, float] | None = None
+    bad_frames = bad_cells = 0
+    for s in range(0, frames, step):
+        chunk = torch.from_numpy(
+            np.array(masses[s : s + step])
+        )  # a copy: memory maps are read-only
+        # Valid chunk: the largest m(O) + m(F) is <= 1 and the smallest mass >= 0 (within tol);
+        # NaN propagates through max and min and fails both comparisons.
+        top = (chunk[:, 0].float() + chunk[:, 1].float()).max()
+        if bool(top <= 1 + tol) and bool(chunk.min() >= -tol):
+            continue
+        bad = _invalid_masses(chunk.numpy())
+        per_frame = bad.reshape(len(bad), -1).sum(axis=1)
+        bad_frames += int((per_frame > 0).sum())
+        bad_cells += int(per_frame.sum())
+        if first is None:
+            t = int(np.flatnonzero(per_frame)[0])
+            r, c = np.unravel_index(int(np.argmax(bad[t])), bad.shape[1:])
+            o, f = (float(v) for v in chunk[t, :, r, c])
+            first = (s + t, int(r), int(c), o, f)
+    if first is not None:
+        t, r, c, o, f = first
+        raise ShardError(
+            f"{where}: frame {t}: invalid masses at row {r}, col {c}: m(O)={o:.6g}, m(F)={f:.6g} "
+            f"(valid masses are finite, m(O) >= 0, m(F) >= 0 and m(O) + m(F) <= 1); "
+            f"{bad_cells} invalid cells in {bad_frames} of {frames} frames; the data is at fault: "
+            f"regenerate the segment"
+        )
 
 
 # --------------------------------------------------------------------------- splits & windows
@@ -417,6 +552,61 @@ def train_windows(mask_cells: Sequence[int], length: int, stride: int, min_run: 
 def eval_windows(frames: int, length: int, stride: int) -> list[int]:
     """Window starts ``0, stride, 2 stride, ...`` of windows that fit in ``frames``."""
     return list(range(0, frames - length + 1, stride)) if frames >= length else []
+
+
+def _longest_run(mask_cells: Sequence[int]) -> int:
+    longest = run = 0
+    for cells in mask_cells:
+        run = run + 1 if cells > 0 else 0
+        longest = max(longest, run)
+    return longest
+
+
+def empty_splits(manifest: Mapping[str, Any]) -> dict[str, str]:
+    """Why the splits without windows have none.
+
+    Args:
+        manifest: a dataset manifest (:func:`build_manifest`, :func:`load_manifest`).
+
+    Returns:
+        ``{split: reason}`` for each split with no window, e.g. ``"its 2 segments (30 frames
+        each) have no run of 20 consecutive frames with moving objects (the longest: 11) ..."``.
+    """
+    length = int(manifest["sequence_length"])
+    dataset = dict((manifest.get("settings") or {}).get("dataset") or {})
+    min_run = (dataset.get("train") or {}).get("min_run") or length
+    need = max(int(min_run), length)
+    segments = manifest["segments"]
+    out: dict[str, str] = {}
+    for split in SPLITS:
+        if manifest["splits"][split]["windows"]:
+            continue
+        names = manifest["splits"][split]["segments"]
+        if not names:
+            fractions = (dataset.get("split") or {}).get("fractions")
+            how = f" with the split fractions {dict(fractions)}" if fractions else ""
+            out[split] = f"no segment of the {len(segments)} is assigned to it{how}"
+            continue
+        frames = sorted({int(segments[n]["frames"]) for n in names})
+        many = len(names) > 1
+        if len(frames) > 1:
+            each = f"{frames[0]}-{frames[-1]} frames"
+        else:
+            each = f"{frames[0]} frames each" if many else f"{frames[0]} frames"
+        have = f"its {len(names)} segment{'s' if many else ''} ({each})"
+        if split == "train":
+            longest = max(_longest_run(segments[n]["mask_cells"]) for n in names)
+            out[split] = (
+                f"{have} {'have' if many else 'has'} no run of {need} consecutive frames with "
+                f"moving objects (the longest: {longest}; a training window needs "
+                f"max(dataset.train.min_run, sequence_length) = {need}): generate more or longer "
+                f"segments, or a larger grid"
+            )
+        else:
+            out[split] = (
+                f"{have} {'are' if many else 'is'} shorter than the sequence length {length}"
+            )
+    return out
 
 
 def build_manifest(
@@ -607,20 +797,48 @@ def load_manifest(root: str | Path) -> dict[str, Any]:
     return man
 
 
+def verify_segments(
+    root: str | Path, verify: str = "checksum"
+) -> Iterator[tuple[str, list[str], dict[str, Any]]]:
+    """Check every segment of a dataset (as :class:`ShardDataset` does when it opens one).
+
+    Yields:
+        ``(segment, problems, record)`` per segment of the manifest, in its order; ``problems``
+        lists one message per broken file (empty when the segment is sound).
+
+    Raises:
+        ShardError: when the manifest itself is missing or broken.
+    """
+    root = Path(root)
+    man = load_manifest(root)
+    grid = (int(man["grid"]["height"]), int(man["grid"]["width"]))
+    for name, rec in man["segments"].items():
+        record = {"name": name, **rec}
+        problems: list[str] = []
+        arrays: dict[str, np.ndarray] = {}
+        for key in ARRAYS:
+            try:
+                arrays[key] = _open_checked(root, record, key, verify)
+            except ShardError as exc:
+                problems.append(str(exc))
+        if not problems:
+            try:
+                _check_frames(root, record, *(arrays[k] for k in ARRAYS), grid)
+            except ShardError as exc:
+                problems.append(str(exc))
+        yield name, problems, record
+
+
 def verify_dataset(root: str | Path, verify: str = "checksum") -> dict[str, str]:
-    """Check every segment of a dataset.
+    """Check every segment of a dataset (:func:`verify_segments`).
 
     Returns:
-        ``{segment: problem}`` for the broken segments (empty when all are sound).
+        ``{segment: problem}`` for the broken segments (empty when all are sound); the problems
+        of several files of a segment are joined by ``"; "``.
     """
-    man = load_manifest(root)
-    problems: dict[str, str] = {}
-    for name, rec in man["segments"].items():
-        try:
-            check_segment(root, {"name": name, **rec}, verify)
-        except ShardError as exc:
-            problems[name] = str(exc)
-    return problems
+    return {
+        name: "; ".join(problems) for name, problems, _ in verify_segments(root, verify) if problems
+    }
 
 
 class ShardDataset(Dataset):
@@ -690,23 +908,7 @@ class ShardDataset(Dataset):
     def _open(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cache = self._cache
         if name not in cache:
-            rec = self.segments[name]
-            masses = _open_checked(self.root, rec, "masses", self.verify)
-            mask = _open_checked(self.root, rec, "mask", self.verify)
-            poses = _open_checked(self.root, rec, "poses", self.verify)
-            h, w = self.grid
-            if masses.shape[1:] != (2, h, w) or mask.shape[1:] != (h, w):
-                raise ShardError(
-                    f"{self.root / rec['dir']}: shards are {masses.shape[2:]} cells, the manifest "
-                    f"grid is {(h, w)}"
-                )
-            counts = (masses.shape[0], mask.shape[0], poses.shape[0])
-            if any(c != rec["frames"] for c in counts) or poses.shape[1:] != (4, 4):
-                raise ShardError(
-                    f"{self.root / rec['dir']}: shards hold {' / '.join(map(str, counts))} "
-                    f"frames (masses / mask / poses), the manifest records {rec['frames']}"
-                )
-            cache[name] = (masses, mask, poses)
+            cache[name] = check_segment(self.root, self.segments[name], self.verify, self.grid)
         return cache[name]
 
     def __len__(self) -> int:
@@ -732,3 +934,80 @@ class ShardDataset(Dataset):
         """Total frames of the split's segments."""
         names = self.manifest["splits"][self.split]["segments"]
         return int(sum(self.segments[n]["frames"] for n in names))
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def _verify_command(root: Path, verify: str) -> int:
+    import time
+
+    t0 = time.perf_counter()
+    broken = frames = size = 0
+    names = 0
+    for name, problems, record in verify_segments(root, verify):
+        names += 1
+        frames += int(record["frames"])
+        size += sum(int(info["bytes"]) for info in record["files"].values())
+        if problems:
+            broken += 1
+            print(f"BROKEN {name}", flush=True)
+            for problem in problems:
+                print(f"  {problem}", flush=True)
+    checks = "sizes, headers, CRC-32 checksums and values"
+    if verify == "size":
+        checks = "sizes, headers and values"
+    man = load_manifest(root)
+    empty = empty_splits(man)
+    for split, reason in empty.items():
+        print(f"EMPTY {split} split: {reason}")
+    verdict = f"{broken} broken" if broken else "all sound"
+    print(
+        f"{root}: {names} segments, {frames} frames, {size / 1e6:.1f} MB; {checks} checked in "
+        f"{time.perf_counter() - t0:.1f} s: {verdict}; windows: "
+        + ", ".join(f"{k} {man['counts'][k]}" for k in SPLITS)
+    )
+    return 1 if broken else 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m dpocc.shards verify DATASET``: check every shard, print what is broken.
+
+    Returns (and exits with) 0 when every segment is sound, 1 otherwise.
+    """
+    import argparse
+
+    from dpocc.errors import one_line_errors
+
+    p = argparse.ArgumentParser(
+        prog="python -m dpocc.shards", description="Tools for eOGM datasets."
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    v = sub.add_parser(
+        "verify",
+        help="check every shard of a dataset (size, header, checksum, values)",
+        description="Check every shard of a dataset: file sizes, .npy headers, CRC-32 checksums "
+        "and values (finite masses with m(O), m(F) >= 0 and m(O) + m(F) <= 1, masks of 0 and 1, "
+        "finite poses). Prints each broken segment and its files; exits with 1 if any is broken.",
+    )
+    v.add_argument("dataset", type=Path, help="dataset directory (with manifest.json)")
+    v.add_argument(
+        "--size",
+        action="store_true",
+        help="skip the CRC-32 checksums (sizes, headers and values only)",
+    )
+    args = p.parse_args(argv)
+    with one_line_errors("dpocc.shards verify"):
+        return _verify_command(args.dataset, "size" if args.size else "checksum")
+    return 1  # not reached
+
+
+def verify_main(argv: Sequence[str] | None = None) -> int:
+    """``dpocc-verify DATASET``: :func:`main` with the ``verify`` command."""
+    import sys
+
+    return main(["verify", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -334,3 +334,118 @@ def test_stale_temporaries_of_dead_writers_are_removed(tmp_path):
     finally:
         alive.kill()
         alive.wait()
+
+
+def _rewrite_shard(root, segment, key, array):
+    """Replace a shard file by ``array`` and record its size and checksum in the manifest, as a
+    faulty writer would: the checksum is valid, only the values are bad."""
+    from dpocc.shards import _write_npy
+
+    m = json.loads((root / MANIFEST_NAME).read_text())
+    rec = m["segments"][segment]
+    path = root / rec["dir"] / f"{key}.npy"
+    rec["files"][key] = _write_npy(path, array)
+    (root / MANIFEST_NAME).write_text(json.dumps(m))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("frame", "row", "col", "o", "f", "shown"),
+    [
+        (3, 2, 1, np.nan, 0.0, "m(O)=nan, m(F)=0"),
+        (7, 0, 4, 0.75, 0.5, "m(O)=0.75, m(F)=0.5"),  # sum 1.25
+        (0, 5, 0, 0.25, -0.125, "m(O)=0.25, m(F)=-0.125"),
+        (11, 1, 1, np.inf, 0.0, "m(O)=inf"),
+    ],
+)
+def test_invalid_masses_with_a_valid_checksum_name_file_and_frame(
+    tmp_path, frame, row, col, o, f, shown
+):
+    _, arrays = make_dataset(tmp_path)
+    masses = arrays["seg/2"][0].copy()
+    masses[frame, :, row, col] = [o, f]
+    path = _rewrite_shard(tmp_path, "seg/2", "masses", masses)
+    man = load_manifest(tmp_path)
+    split = next(s for s in ("train", "val", "test") if "seg/2" in man["splits"][s]["segments"])
+    ds = ShardDataset(tmp_path, split)
+    i = next(k for k, (seg, _) in enumerate(ds.windows) if seg == "seg/2")
+    with pytest.raises(ShardError) as info:  # the checksum is right, the values are not
+        ds[i]
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: frame {frame}: invalid masses at row {row}, col {col}: ")
+    assert shown in msg and "1 invalid cells in 1 of 12 frames" in msg and "\n" not in msg
+    # The other segments stay readable, and verify="size" checks the values too.
+    assert ds[next(k for k, (seg, _) in enumerate(ds.windows) if seg != "seg/2")]["masses"].shape
+    with pytest.raises(ShardError, match=f"frame {frame}: invalid masses"):
+        ShardDataset(tmp_path, split, verify="size")._open("seg/2")
+    assert verify_dataset(tmp_path).keys() == {"seg/2"}
+
+
+def test_mass_tolerance_accepts_float16_rounding_only(tmp_path):
+    from dpocc.shards import MASS_TOLERANCE, check_values
+
+    m = np.zeros((2, 2, 3, 3), np.float16)
+    m[0, 0], m[0, 1] = np.float16(0.7), np.float16(0.3)  # rounds to a sum just above 1
+    m[1, 0], m[1, 1] = np.float16(1.0), np.float16(MASS_TOLERANCE)  # 1 + 2^-10: the limit
+    assert float(m[0, 0].astype(np.float32)[0, 0] + m[0, 1].astype(np.float32)[0, 0]) > 1
+    check_values("masses", m, "ok")
+    m[1, 1, 2, 2] = np.float16(2 * MASS_TOLERANCE)
+    with pytest.raises(ShardError, match=r"bad: frame 1: invalid masses at row 2, col 2"):
+        check_values("masses", m, "bad")
+
+
+def test_bad_mask_values_and_non_finite_poses_are_reported(tmp_path):
+    _, arrays = make_dataset(tmp_path)
+    mask = arrays["seg/1"][1].copy()
+    mask[6, 3, 2] = 255
+    path = _rewrite_shard(tmp_path, "seg/1", "mask", mask)
+    poses = arrays["seg/3"][2].copy()
+    poses[9, 0, 3] = np.nan
+    path3 = _rewrite_shard(tmp_path, "seg/3", "poses", poses)
+    problems = verify_dataset(tmp_path)
+    assert problems.keys() == {"seg/1", "seg/3"}
+    assert problems["seg/1"].startswith(f"{path}: frame 6: dynamic mask value 255 at row 3, col 2")
+    assert problems["seg/3"].startswith(f"{path3}: frame 9: the ego pose is not finite")
+
+
+def test_write_segment_refuses_invalid_values(tmp_path):
+    masses, mask = segment_arrays(0, 5, [0])
+    kw = {"timestamps": list(range(5)), "poses": segment_poses(0, 5), "segment_hash": "h"}
+    bad = masses.copy()
+    bad[4, 1, 0, 0] = np.nan
+    with pytest.raises(ShardError, match=r"segment 'a': frame 4: invalid masses at row 0, col 0"):
+        write_segment(tmp_path, "a", bad, mask, **kw)
+    bad_mask = mask.copy()
+    bad_mask[2] = 2
+    with pytest.raises(ShardError, match=r"segment 'a': frame 2: dynamic mask value 2"):
+        write_segment(tmp_path, "a", masses, bad_mask, **kw)
+    assert not (tmp_path / "segments").exists() or not list((tmp_path / "segments").iterdir())
+
+
+def test_verify_command_lists_the_broken_shards(tmp_path):
+    import subprocess
+    import sys
+
+    man, _ = make_dataset(tmp_path)
+    cmd = [sys.executable, "-m", "dpocc.shards", "verify", str(tmp_path)]
+    good = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert good.returncode == 0, good.stderr
+    assert good.stdout.strip().splitlines()[-1].startswith(f"{tmp_path}: 4 segments, 48 frames")
+    assert "all sound" in good.stdout and "BROKEN" not in good.stdout
+    path = tmp_path / man["segments"]["seg/1"]["dir"] / "masses.npy"
+    data = bytearray(path.read_bytes())
+    data[-11] ^= 0x40
+    path.write_bytes(bytes(data))
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1
+    lines = res.stdout.strip().splitlines()
+    assert lines[0] == "BROKEN seg/1"
+    assert lines[1].strip().startswith(f"{path}: corrupted: CRC-32")
+    assert "1 broken" in lines[-1] and not [ln for ln in lines if "seg/0" in ln]
+    missing = subprocess.run(
+        [*cmd[:-1], str(tmp_path / "nope")], capture_output=True, text=True, timeout=120
+    )
+    assert missing.returncode == 1
+    assert missing.stderr.strip() == (
+        f"dpocc.shards verify: error: {tmp_path / 'nope'}: no such dataset directory"
+    )
