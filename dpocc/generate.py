@@ -10,7 +10,13 @@ Each segment of the source runs through the eOGM pipeline (:mod:`dpocc.eogm`) wi
 over the whole segment, and is written as shards (:mod:`dpocc.shards`). Finished segments of an
 earlier, interrupted run with the same settings are checked and skipped; the manifest (splits,
 windows, statistics) is written last. Segments run in parallel in ``workers`` spawned processes
-(0: in this process); the output does not depend on the number of workers.
+(0: in this process); the output does not depend on the number of workers. Workers end with
+the process that started them, even when it is killed (``kill -9``).
+
+A split left without windows (e.g. no run of frames with moving objects long enough for a
+training window) is reported with a warning and the numbers; ``dpocc.train`` refuses such a
+dataset before any work. A config or data error prints one line on stderr (exit status 1);
+``HYDRA_FULL_ERROR=1`` shows the traceback.
 """
 
 from __future__ import annotations
@@ -18,13 +24,17 @@ from __future__ import annotations
 import concurrent.futures as cf
 import json
 import multiprocessing
+import os
 import sys
+import threading
+import time
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from dpocc.eogm import EogmConfig, GridSpec, process_segment
+from dpocc.errors import ConfigError, one_line_errors
 from dpocc.shards import (
     FORMAT_VERSION,
     MANIFEST_NAME,
@@ -35,6 +45,7 @@ from dpocc.shards import (
     build_manifest,
     check_segment,
     config_hash,
+    empty_splits,
     read_segment_record,
     remove_stale_temporaries,
     segment_dir_name,
@@ -82,22 +93,50 @@ def _segment_job(
     return record
 
 
-def _init_worker() -> None:
+def _init_worker(parent: int) -> None:
     import torch
 
     torch.set_num_threads(1)
+    _die_with_parent(parent)
+
+
+def _die_with_parent(parent: int, poll_s: float = 0.2) -> None:
+    """End this worker process when its parent ``parent`` ends, even on ``kill -9``.
+
+    On Linux the kernel sends SIGKILL at the parent's death (``prctl(PR_SET_PDEATHSIG)``); on
+    any system a daemon thread also exits the process once its parent id changes (re-parented).
+    A worker killed mid-segment leaves only a temporary directory, removed by the next run.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    if os.getppid() != parent:  # died before prctl took effect
+        os._exit(1)
+    threading.Thread(target=watch, name="dpocc-parent-watch", daemon=True).start()
 
 
 def _check_dataset_settings(dataset: Mapping[str, Any]) -> dict[str, Any]:
     merged = json.loads(json.dumps(DEFAULT_DATASET))
     for key, value in dict(dataset or {}).items():
         if key not in merged:
-            raise ValueError(f"dataset: unknown key {key!r}; expected some of {sorted(merged)}")
+            raise ConfigError(f"dataset: unknown key {key!r}; expected some of {sorted(merged)}")
         if isinstance(merged[key], dict):
             value = dict(value or {})
             unknown = sorted(set(value) - set(merged[key]))
             if unknown:
-                raise ValueError(
+                raise ConfigError(
                     f"dataset.{key}: unknown key(s) {unknown}; expected some of "
                     f"{sorted(merged[key])}"
                 )
@@ -106,7 +145,7 @@ def _check_dataset_settings(dataset: Mapping[str, Any]) -> dict[str, Any]:
             merged[key] = value
     length = merged["sequence_length"]
     if not isinstance(length, int) or isinstance(length, bool) or length < 1:
-        raise ValueError(f"dataset.sequence_length must be a positive integer, got {length!r}")
+        raise ConfigError(f"dataset.sequence_length must be a positive integer, got {length!r}")
     merged["split"]["fractions"] = dict(merged["split"]["fractions"])
     return merged
 
@@ -173,14 +212,14 @@ def generate_dataset(
         RuntimeError: when a segment fails; the segments finished so far are kept.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 0:
-        raise ValueError(f"workers must be a non-negative integer, got {workers!r}")
+        raise ConfigError(f"workers must be a non-negative integer, got {workers!r}")
     dataset = _check_dataset_settings(dataset or {})
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(root)
     names = [str(n) for n in source.segment_names()]
     if not names:
-        raise ValueError("the source has no segments")
+        raise ConfigError("the source has no segments (check its config: source.*)")
     if len(set(names)) != len(names):
         raise ValueError("the source lists a segment name twice")
     seg_settings = {
@@ -245,7 +284,10 @@ def generate_dataset(
         elif todo:
             ctx = multiprocessing.get_context("spawn")
             with cf.ProcessPoolExecutor(
-                max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker
+                max_workers=min(workers, len(todo)),
+                mp_context=ctx,
+                initializer=_init_worker,
+                initargs=(os.getpid(),),
             ) as pool:
                 futures = {pool.submit(_segment_job, source, n, *job_args): n for n in todo}
                 try:
@@ -270,6 +312,10 @@ def generate_dataset(
         dataset=dataset,
     )
     path = write_manifest(root, manifest)
+    empty = empty_splits(manifest)
+    for split, reason in empty.items():
+        refused = " (dpocc.train refuses a dataset without it)" if split != "test" else ""
+        warnings.warn(f"{root}: the {split} split has no windows{refused}: {reason}", stacklevel=2)
     return {
         "out_dir": str(root),
         "manifest": str(path),
@@ -278,6 +324,7 @@ def generate_dataset(
         "skipped": len(names) - len(todo),
         "frames": int(sum(r["frames"] for r in records.values())),
         "windows": dict(manifest["counts"]),
+        "empty_splits": empty,
         "stats": manifest["stats"],
     }
 
@@ -296,8 +343,10 @@ def print_summary(summary: Mapping[str, Any], file: Any = None) -> None:
         f"{summary['skipped']} already done)",
     )
     t.add_row("frames", str(summary["frames"]))
+    empty = summary.get("empty_splits", {})
     for split in SPLITS:
-        t.add_row(f"{split} windows", str(summary["windows"][split]))
+        n = str(summary["windows"][split])
+        t.add_row(f"{split} windows", f"[bold red]{n}: {empty[split]}[/]" if split in empty else n)
     frames = max(int(st.get("frames", 0)), 1)
     t.add_row(
         "frames with moving objects",
@@ -326,9 +375,12 @@ def generate(cfg: Any) -> dict[str, Any]:
     container = OmegaConf.to_container(cfg, resolve=True)
     for key in ("source", "grid", "eogm", "out_dir"):
         if container.get(key) is None:
-            raise ValueError(f"generate: the config has no {key!r} (see conf/generate.yaml)")
-    grid = GridSpec.from_config(container["grid"])
-    eogm = EogmConfig.from_config(container["eogm"])
+            raise ConfigError(f"generate: the config has no {key!r} (see conf/generate.yaml)")
+    try:
+        grid = GridSpec.from_config(container["grid"])
+        eogm = EogmConfig.from_config(container["eogm"])
+    except ValueError as exc:  # a bad value of grid.* or eogm.*
+        raise ConfigError(str(exc)) from exc
     source = instantiate(cfg.source, _convert_="all")
     summary = generate_dataset(
         source,
@@ -351,7 +403,8 @@ def main() -> None:
 
 
 def _hydra_entry(cfg: Any) -> None:
-    generate(cfg)
+    with one_line_errors("dpocc.generate"):
+        generate(cfg)
 
 
 def _hydra_main() -> None:

@@ -155,6 +155,29 @@ def test_other_settings_are_refused(dataset, tmp_path):
     assert load_manifest(tmp_path)["grid"]["height"] == 24
 
 
+def test_a_split_without_windows_is_warned_with_the_numbers(tmp_path):
+    # Every frame of the toy segments has moving objects, so a run of 12 frames is the longest.
+    dataset = {**DATASET, "train": {"min_run": 13}}
+    with pytest.warns(UserWarning) as caught:
+        summary = generate_dataset(
+            ToySource(**SOURCE),
+            tmp_path,
+            grid=GRID,
+            eogm=EogmConfig(),
+            dataset=dataset,
+            source_settings=SOURCE,
+        )
+    messages = [str(w.message) for w in caught if "no windows" in str(w.message)]
+    assert messages == [
+        f"{tmp_path}: the train split has no windows (dpocc.train refuses a dataset without it): "
+        "its 1 segment (12 frames) has no run of 13 consecutive frames with moving objects (the "
+        "longest: 12; a training window needs max(dataset.train.min_run, sequence_length) = 13): "
+        "generate more or longer segments, or a larger grid"
+    ]
+    assert summary["windows"]["train"] == 0 and set(summary["empty_splits"]) == {"train"}
+    assert summary["windows"]["val"] > 0  # the other splits are fine and not warned about
+
+
 def write_toy_source_config(conf: Path, **params) -> None:
     (conf / "source").mkdir(parents=True)
     lines = ["_target_: dpocc.eogm.toy.ToySource"] + [f"{k}: {v}" for k, v in params.items()]
@@ -259,6 +282,83 @@ def test_cli_killed_midway_then_resumed_is_byte_identical(tmp_path):
     assert "already done" in result.stdout
     assert tree(out) == tree(ref)
     assert not [p for p in seg_dir.iterdir() if p.name.startswith(".")]
+
+
+def _children(pid: int) -> dict[int, str]:
+    """``{pid: command line}`` of the live (not zombie) child processes of ``pid``, from /proc."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+            cmdline = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2 :].split()  # after "pid (comm) "
+        if fields[0] != "Z" and int(fields[1]) == pid:
+            out[int(stat.parent.name)] = cmdline
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return text[text.rindex(")") + 2] != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_kill_9_of_the_parent_ends_the_workers(tmp_path):
+    conf = tmp_path / "conf"
+    markers = tmp_path / "started"
+    markers.mkdir()
+    (conf / "source").mkdir(parents=True)
+    # Segments of 15 s of CPU or more: the workers are busy when the parent is killed.
+    (conf / "source" / "marked.yaml").write_text(
+        f"_target_: toydata.MarkedToySource\nmarker_dir: {markers}\nnum_segments: 4\n"
+        "frames_per_segment: 200\nbeams: 32\ncolumns: 512\n"
+    )
+    out = tmp_path / "out"
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
+    }
+    cmd = [*_cli(conf, out, "progress=false", "workers=2"), "source=marked"]
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    seen: set[int] = set()
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            seen |= set(_children(proc.pid))  # the workers and multiprocessing's helpers
+            if len(list(markers.iterdir())) == 2:  # both workers are processing a segment
+                break
+            time.sleep(0.05)
+        assert len(list(markers.iterdir())) == 2, "the workers did not start"
+        seen |= set(_children(proc.pid))
+        workers = [p for p, c in _children(proc.pid).items() if "spawn_main" in c]
+        assert len(workers) == 2 and all(_alive(p) for p in workers)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(_alive(p) for p in workers):
+            time.sleep(0.05)
+        assert not [p for p in workers if _alive(p)], "workers outlived their killed parent"
+        seg_dir = out / "segments"
+        done = (
+            [p for p in seg_dir.iterdir() if not p.name.startswith(".")] if seg_dir.exists() else []
+        )
+        assert done == []  # no segment was finished after the parent's death
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for p in seen:  # only processes this test saw its command start, if still those
+            cmdline = Path(f"/proc/{p}/cmdline")
+            if _alive(p) and b"multiprocessing" in cmdline.read_bytes():
+                os.kill(p, signal.SIGKILL)
 
 
 @pytest.mark.slow

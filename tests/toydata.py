@@ -77,3 +77,21 @@ def make_toy_dataset(
     )
     write_manifest(root, manifest)
     return root
+
+
+class MarkedToySource:
+    """A :class:`dpocc.eogm.toy.ToySource` that creates ``<marker_dir>/<segment>`` when it starts
+    giving the frames of a segment: a test sees when generation workers are busy."""
+
+    def __init__(self, marker_dir: str, **toy: object) -> None:
+        from dpocc.eogm.toy import ToySource
+
+        self.marker_dir = marker_dir
+        self.toy = ToySource(**toy)
+
+    def segment_names(self) -> list[str]:
+        return self.toy.segment_names()
+
+    def frames(self, name: str):
+        Path(self.marker_dir, name).touch()
+        yield from self.toy.frames(name)
