@@ -9,6 +9,11 @@ Examples::
 Each run writes into its run directory: ``config.yaml`` (the resolved config, which evaluation
 reads back), ``checkpoints/`` (best by ``val/mse`` and ``last.ckpt``), TensorBoard events under
 ``tb/`` and ``metrics.json`` at the end.
+
+A config or data error (including a dataset split without windows) stops the run before any work
+and prints one line on stderr (exit status 1; ``HYDRA_FULL_ERROR=1`` shows the traceback). A
+step that leaves non-finite weights stops the run, and no checkpoint of such weights is written
+(:mod:`dpocc.guards`).
 """
 
 from __future__ import annotations
@@ -26,15 +31,13 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dpocc.data import OccupancyDataModule
+from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import OccupancyForecaster
-from dpocc.shards import ShardError, load_manifest
+from dpocc.guards import FiniteWeightsGuard
+from dpocc.shards import ShardError, empty_splits, load_manifest
 from dpocc.threads import ThreadTunerCallback, configure_threads
 
 __all__ = ["ConfigError", "build", "load_init_weights", "main", "train", "validate_config"]
-
-
-class ConfigError(ValueError):
-    """A training config value is invalid; the message names the field and the allowed values."""
 
 
 def _is_multirun() -> bool:
@@ -111,6 +114,10 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
             f"stage.sequence_length={seq} but the dataset at {root} has windows of "
             f"{seq_data} frames"
         )
+    needed = ("train", "val", "test") if cfg.get("test_after_fit", True) else ("train", "val")
+    for split, reason in empty_splits(manifest).items():
+        if split in needed:
+            raise ShardError(f"data.root={root}: the {split} split has no windows: {reason}")
     shape = _grid_shape(manifest)
     if shape is not None:
         _fit_model_to_grid(cfg, shape, root)
@@ -148,7 +155,12 @@ def _model_downsampling(model_cfg: dict[str, Any]) -> int:
 
 
 def load_init_weights(module: OccupancyForecaster, path: str | Path) -> None:
-    """Load only the network weights of a checkpoint (``init_from``), e.g. stage 1 -> stage 2."""
+    """Load only the network weights of a checkpoint (``init_from``), e.g. stage 1 -> stage 2.
+
+    Raises:
+        ConfigError: in one line, naming the checkpoint's network and this run's when the weights
+            do not fit (not the list of every key).
+    """
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"init_from={path}: no such checkpoint file")
@@ -158,13 +170,32 @@ def load_init_weights(module: OccupancyForecaster, path: str | Path) -> None:
     }
     if not state:
         raise ConfigError(f"init_from={path}: the checkpoint holds no network weights ('net.*')")
-    try:
-        module.net.load_state_dict(state, strict=True)
-    except RuntimeError as err:
+    net_cfg = (ckpt.get("hyper_parameters") or {}).get("net")
+    target = net_cfg.get("_target_") if isinstance(net_cfg, dict) else None
+    theirs = str(target).rsplit(".", 1)[-1] if target else "network"
+    ours = type(module.net).__name__
+    if theirs not in ("network", ours):
         raise ConfigError(
-            f"init_from={path}: its weights do not fit model={type(module.net).__name__} "
-            f"(was it trained with another model config?): {err}"
-        ) from err
+            f"init_from={path}: the checkpoint holds a {theirs}, this run builds a {ours}; "
+            f"pass model= of the checkpoint's network, or a checkpoint of a {ours}"
+        )
+    own = module.net.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    reshaped = [k for k in own if k in state and state[k].shape != own[k].shape]
+    if missing or unexpected or reshaped:
+        first = (
+            f"{reshaped[0]} is {list(state[reshaped[0]].shape)} there, "
+            f"{list(own[reshaped[0]].shape)} here"
+            if reshaped
+            else f"{(missing or unexpected)[0]} is {'missing' if missing else 'unexpected'}"
+        )
+        raise ConfigError(
+            f"init_from={path}: the checkpoint's {theirs} weights do not fit this run's {ours} "
+            f"({len(missing)} missing, {len(unexpected)} unexpected, {len(reshaped)} of another "
+            f"shape; {first}): was it trained with other model.* sizes?"
+        )
+    module.net.load_state_dict(state, strict=True)
 
 
 def _instantiate_dict(group: DictConfig | None) -> list[Any]:
@@ -191,7 +222,7 @@ def build(cfg: DictConfig) -> tuple[OccupancyDataModule, OccupancyForecaster, L.
     )
     if cfg.get("init_from"):
         load_init_weights(module, cfg.init_from)
-    callbacks = _instantiate_dict(cfg.get("callbacks"))
+    callbacks = [*_instantiate_dict(cfg.get("callbacks")), FiniteWeightsGuard()]
     threads = cfg.get("threads", "auto")
     if threads == "auto":
         callbacks.append(ThreadTunerCallback())
@@ -208,7 +239,7 @@ def build(cfg: DictConfig) -> tuple[OccupancyDataModule, OccupancyForecaster, L.
 
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Validate, train, test and write ``metrics.json``; return its content."""
-    L.seed_everything(int(cfg.seed), workers=True)
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)  # stderr: errors alone
     datamodule, module, trainer = build(cfg)  # validates the config first
     run_dir = Path(str(cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -241,7 +272,11 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
     """Hydra entry point; returns the validation MSE (for sweepers)."""
-    summary = train(cfg)
+    job = None
+    if _is_multirun():
+        job = f"job {HydraConfig.get().job.num} ({HydraConfig.get().job.override_dirname})"
+    with one_line_errors("dpocc.train", job):
+        summary = train(cfg)
     val = summary.get("val", {}).get("mse", {})
     return val.get("mean")
 

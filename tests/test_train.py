@@ -8,12 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import lightning as L
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from toydata import make_toy_dataset
 
+from dpocc.errors import NonFiniteWeightsError
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import ShardDataset, ShardError
 from dpocc.train import ConfigError, build, train, validate_config
@@ -118,9 +121,125 @@ def test_stage2_starts_from_stage1_weights(toy_dataset, tmp_path):
 
 def test_init_from_mismatching_checkpoint_is_a_clear_error(toy_dataset, tmp_path):
     s1 = train(_cfg(tmp_path / "a", toy_dataset, "prednet"))
-    cfg = _cfg(tmp_path / "b", toy_dataset, "double_prong", [f"init_from={s1['last_checkpoint']}"])
-    with pytest.raises(ConfigError, match=r"init_from=.*do not fit model=DoubleProng"):
+    ckpt = s1["last_checkpoint"]
+    cfg = _cfg(tmp_path / "b", toy_dataset, "double_prong", [f"init_from={ckpt}"])
+    with pytest.raises(ConfigError) as info:
         build(cfg)
+    assert str(info.value) == (
+        f"init_from={ckpt}: the checkpoint holds a PredNet, this run builds a DoubleProng; pass "
+        "model= of the checkpoint's network, or a checkpoint of a DoubleProng"
+    )
+    # The same network with other sizes: counts and one example, not every key.
+    wider = ["model.stack_sizes=[2,8,24]", f"init_from={ckpt}"]
+    run = f"run_dir={tmp_path / 'c'}"
+    cfg = compose_train(["model=prednet", *wider, *FAST, f"data.root={toy_dataset}", run])
+    with pytest.raises(ConfigError) as info:
+        build(cfg)
+    msg = str(info.value)
+    assert msg.startswith(
+        f"init_from={ckpt}: the checkpoint's PredNet weights do not fit this run's PredNet (0 "
+        "missing, 0 unexpected, "
+    )
+    assert "\n" not in msg and len(msg) < 400, msg
+    assert "there," in msg and "here" in msg and "other model.* sizes" in msg
+
+
+class _PoisonWeights(L.Callback):
+    """Puts a NaN into one weight after the training step ``at``."""
+
+    def __init__(self, at: int) -> None:
+        self.at = at
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.global_step == self.at:
+            with torch.no_grad():
+                next(pl_module.net.parameters()).view(-1)[0] = float("nan")
+
+
+def test_non_finite_weights_stop_the_run_and_are_never_saved(toy_dataset, tmp_path):
+    extra = ["stage.max_epochs=2", "data.samples_per_epoch=4", "test_after_fit=false"]
+    cfg = _cfg(tmp_path, toy_dataset, "prednet", extra)
+    datamodule, module, trainer = build(cfg)
+    trainer.callbacks.insert(0, _PoisonWeights(at=3))  # epoch 1, after epoch 0's checkpoints
+    with pytest.raises(NonFiniteWeightsError) as info:
+        trainer.fit(module, datamodule=datamodule)
+    msg = str(info.value)
+    assert msg.startswith("training step 3 (epoch 1, batch 0 (windows segment@start: toy-")
+    assert "non-finite weights in 1 tensors, first net." in msg
+    ckpts = sorted(p.name for p in (tmp_path / "checkpoints").glob("*.ckpt"))
+    assert "last.ckpt" in ckpts and "interrupted.ckpt" not in ckpts  # epoch 0's, no new one
+    for name in ckpts:
+        state = torch.load(tmp_path / "checkpoints" / name, weights_only=False)["state_dict"]
+        assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
+    assert torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)["epoch"] == 0
+    # A checkpoint of such weights is refused whoever asks for it.
+    with pytest.raises(NonFiniteWeightsError, match="refusing to save a checkpoint"):
+        trainer.save_checkpoint(tmp_path / "manual.ckpt")
+    assert not (tmp_path / "manual.ckpt").exists()
+
+
+def _with_nan_masses(src: Path, dst: Path, frame: int) -> list[Path]:
+    """A copy of the toy dataset whose training segments hold a NaN mass at ``frame``, with
+    valid checksums."""
+    import shutil
+
+    from dpocc.shards import _write_npy
+
+    shutil.copytree(src, dst)
+    man = json.loads((dst / "manifest.json").read_text())
+    paths = []
+    for name in man["splits"]["train"]["segments"]:
+        rec = man["segments"][name]
+        path = dst / rec["dir"] / "masses.npy"
+        masses = np.load(path)
+        masses[frame, 0, 4, 5] = np.nan
+        rec["files"]["masses"] = _write_npy(path, masses)
+        paths.append(path)
+    (dst / "manifest.json").write_text(json.dumps(man))
+    return paths
+
+
+def test_nan_in_a_shard_fails_on_open_naming_file_and_frame(toy_dataset, tmp_path):
+    paths = _with_nan_masses(toy_dataset, tmp_path / "data", frame=6)
+    cfg = _cfg(tmp_path / "run", tmp_path / "data", "prednet")
+    with pytest.raises(ShardError) as info:
+        train(cfg)
+    msg = str(info.value)
+    assert any(
+        msg.startswith(f"{p}: frame 6: invalid masses at row 4, col 5: m(O)=nan") for p in paths
+    )
+    assert "the data is at fault" in msg
+    ckpt_dir = tmp_path / "run" / "checkpoints"
+    for ckpt in ckpt_dir.glob("*.ckpt") if ckpt_dir.exists() else ():
+        state = torch.load(ckpt, weights_only=False)["state_dict"]
+        assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
+
+
+def test_a_split_without_windows_is_refused_before_any_work(toy_dataset, tmp_path):
+    import shutil
+
+    from dpocc.shards import build_manifest, read_segment_record, write_manifest
+
+    data = tmp_path / "data"
+    shutil.copytree(toy_dataset, data)
+    man = json.loads((data / "manifest.json").read_text())
+    records = [read_segment_record(data, n) for n in man["segment_order"]]
+    dataset = {  # the toy dataset's settings, with training windows in runs of >= 30 frames
+        "sequence_length": 8,
+        "split": {"seed": 0, "fractions": {"train": 0.5, "val": 0.25, "test": 0.25}},
+        "train": {"min_run": 30},
+        "val": {"stride": 4},
+    }
+    kw = {"settings": {"dataset": dataset}, "segment_hash": "toy", "grid": man["grid"]}
+    write_manifest(data, build_manifest(records, dataset=dataset, **kw))
+    with pytest.raises(ShardError) as info:
+        validate_config(_cfg(tmp_path, data, "prednet"))
+    assert str(info.value) == (
+        f"data.root={data}: the train split has no windows: its 2 segments (24 frames each) have "
+        "no run of 30 consecutive frames with moving objects (the longest: 24; a training window "
+        "needs max(dataset.train.min_run, sequence_length) = 30): generate more or longer "
+        "segments, or a larger grid"
+    )
 
 
 @pytest.mark.xfail(
