@@ -24,6 +24,7 @@ import hydra
 import lightning as L
 from omegaconf import OmegaConf
 
+from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import (
     METRIC_NAMES,
     OccupancyForecaster,
@@ -107,7 +108,7 @@ def evaluate_run(
             f"{run_dir}: no config.yaml; is this a dpocc training run directory?"
         )
     if split not in ("test", "val"):
-        raise ValueError(f"split must be 'test' or 'val', got {split!r}")
+        raise ConfigError(f"split must be 'test' or 'val', got {split!r}")
     cfg = OmegaConf.load(cfg_path)
     ckpt = find_checkpoint(run_dir, checkpoint)
     module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
@@ -185,14 +186,14 @@ def evaluate_baseline(
     from dpocc.shards import ShardDataset, ShardError
 
     if name not in BASELINES:
-        raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
+        raise ConfigError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
     if split not in ("test", "val"):
-        raise ValueError(f"split must be 'test' or 'val', got {split!r}")
+        raise ConfigError(f"split must be 'test' or 'val', got {split!r}")
     ds = ShardDataset(data_root, split=split)
     if len(ds) == 0:
         raise ShardError(f"{data_root}: the {split!r} split has no windows")
     if not 1 <= extrap_start < ds.sequence_length:
-        raise ValueError(
+        raise ConfigError(
             f"extrap_start must satisfy 1 <= extrap_start < {ds.sequence_length} (the dataset's "
             f"sequence length), got {extrap_start}"
         )
@@ -261,6 +262,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--accelerator", default="auto")
     args = p.parse_args(argv)
+    with one_line_errors("dpocc.evaluate"):
+        _main(p, args)
+
+
+def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.baseline is not None:
         if args.runs:
             p.error("give either run directories or --baseline, not both")

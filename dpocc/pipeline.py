@@ -14,6 +14,8 @@ already done, so an interrupted pipeline resumes where it stopped:
 - an evaluation newer than its checkpoint is kept.
 
 Each step runs as its own process (the same commands a user would type, printed before running).
+A step that fails stops the pipeline: the step prints its error, the pipeline one line naming the
+step (exit status 1; ``HYDRA_FULL_ERROR=1`` shows the tracebacks).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import OmegaConf
+
+from dpocc.errors import ConfigError, DpoccError, full_error, one_line_errors
 
 __all__ = ["Pipeline", "main"]
 
@@ -59,7 +63,7 @@ class Pipeline:
         cfg = OmegaConf.merge(OmegaConf.load(path), OmegaConf.from_dotlist(overrides or []))
         for key in ("out", "models", "generate", "train"):  # required fields
             if key not in cfg:
-                raise KeyError(f"{path}: the preset lacks the field {key!r}")
+                raise ConfigError(f"{path}: the preset lacks the field {key!r}")
         self.cfg = cfg
         self.out = Path(str(cfg.out))
         self.data_root = Path(str(cfg.get("data_root") or self.out / "data"))
@@ -204,7 +208,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("preset", help="conf/pipeline/<preset>.yaml, e.g. demo or paper")
     p.add_argument("overrides", nargs="*", help="preset changes, e.g. out=outputs/x")
     args = p.parse_args(argv)
-    Pipeline(args.preset, args.overrides).run()
+    with one_line_errors("dpocc.pipeline"):
+        try:
+            Pipeline(args.preset, args.overrides).run()
+        except subprocess.CalledProcessError as exc:
+            if full_error():
+                raise
+            cmd = exc.cmd if isinstance(exc.cmd, str) else shlex.join(map(str, exc.cmd))
+            raise StepFailed(
+                f"the step `{cmd}` failed (exit status {exc.returncode}); its error is above"
+            ) from exc
+
+
+class StepFailed(DpoccError):
+    """A step of the pipeline exited with an error."""
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ import torch
 
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
+from dpocc.errors import ConfigError, one_line_errors
 from dpocc.viz import eogm_to_rgb
 
 __all__ = [
@@ -109,7 +110,7 @@ def load_results(
         res["run_dir"] = str(run)
         res["baseline"] = res.get("model") in BASELINES and not res.get("checkpoint")
         if is_baseline and not res["baseline"]:
-            raise ValueError(
+            raise ConfigError(
                 f"{path}: model {res.get('model')!r} is not a baseline ({', '.join(BASELINES)})"
             )
         results.append(res)
@@ -345,7 +346,7 @@ def build_report(
     out.mkdir(parents=True, exist_ok=True)
     results = load_results(runs, baselines=baselines)
     if not results:
-        raise ValueError("nothing to report: give run directories and/or --baselines")
+        raise ConfigError("nothing to report: give run directories and/or --baselines")
     networks = [r for r in results if not r["baseline"]]
     md = table1(results, out)
     fig4 = figure4(results, out / "figure4.png")
@@ -355,12 +356,12 @@ def build_report(
     extrap = int((networks or results)[0].get("extrap_start") or 5)
     for r in results:
         if r["baseline"] and r["extrap_start"] != extrap:
-            raise ValueError(
+            raise ConfigError(
                 f"{r['run_dir']}: the baseline was scored with extrap_start {r['extrap_start']}, "
                 f"the report uses {extrap}; score it again with --extrap-start {extrap}"
             )
     if data_root is None and not networks:
-        raise ValueError("a report of baselines only needs --data-root (the dataset they scored)")
+        raise ConfigError("a report of baselines only needs --data-root (the dataset they scored)")
     root = data_root or OmegaConf.load(Path(networks[0]["run_dir"]) / "config.yaml").data.root
     ds = ShardDataset(root, split="test")
     written = {"table": str(out / "table1.md"), "figure4": str(out / "figure4.png"), "figure3": []}
@@ -370,7 +371,7 @@ def build_report(
     written["rows"] = [*modules, *base_rows]
     for idx in dict.fromkeys([*sequences, gif_idx]):
         if not 0 <= idx < len(ds):
-            raise IndexError(f"sequence {idx} is outside the test split (0..{len(ds) - 1})")
+            raise ConfigError(f"sequence {idx} is outside the test split (0..{len(ds) - 1})")
         item = ds[idx]
         batch = {"masses": item["masses"][None], "mask": item["mask"][None]}
         with torch.no_grad():
@@ -412,6 +413,11 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if not args.runs and not args.baselines:
         p.error("give evaluated run directories and/or --baselines DIR ...")
+    with one_line_errors("dpocc.report"):
+        _main(args)
+
+
+def _main(args: argparse.Namespace) -> None:
     written = build_report(
         args.runs,
         args.out,
