@@ -5,8 +5,8 @@ parameters are finite; at the first step that leaves a NaN or an infinity it sto
 :class:`~dpocc.errors.NonFiniteWeightsError` naming the step, a bad tensor and the batch's
 windows, and the checkpoint written on an exception (``interrupted.ckpt``) is skipped. Any
 checkpoint about to be written with a non-finite tensor in its ``state_dict`` is refused. The
-checkpoints saved before stay as they were. Cost: one ``isfinite`` over the parameters per step
-(measured in ``benchmarks/bench_shards.py``).
+checkpoints saved before stay as they were. Cost: one sum per parameter tensor per step
+(``benchmarks/bench_shards.py``).
 """
 
 from __future__ import annotations
@@ -28,13 +28,15 @@ log = logging.getLogger(__name__)
 
 def nonfinite_tensors(named: Iterable[tuple[str, Any]]) -> list[str]:
     """Names of the floating-point tensors of ``named`` that hold a NaN or an infinity."""
-    items = [(n, t) for n, t in named if torch.is_tensor(t) and t.is_floating_point()]
+    items = [(n, t.detach()) for n, t in named if torch.is_tensor(t) and t.is_floating_point()]
     if not items:
         return []
-    finite = torch.stack([torch.isfinite(t).all() for _, t in items])
-    if bool(finite.all()):
+    # A NaN or an infinity makes the sum non-finite; the sums are about 15x faster than isfinite
+    # on CPU. Only when one is non-finite (or overflowed) is each tensor checked exactly.
+    sums = [t.sum(dtype=torch.float32) for _, t in items]
+    if bool(torch.isfinite(torch.stack([s.to(sums[0].device) for s in sums])).all()):
         return []
-    return [n for (n, _), ok in zip(items, finite.tolist(), strict=True) if not ok]
+    return [n for n, t in items if not bool(torch.isfinite(t).all())]
 
 
 def _windows(batch: Any, limit: int = 4) -> str:

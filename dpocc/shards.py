@@ -35,6 +35,7 @@ import os
 import re
 import shutil
 import uuid
+import warnings
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -439,19 +440,21 @@ def _check_masses(masses: np.ndarray, where: str) -> None:
     frames = len(masses)
     step = max(1, _CHECK_CHUNK // max(1, int(np.prod(masses.shape[1:]))))
     tol = MASS_TOLERANCE
+    with warnings.catch_warnings():  # read only: torch warns that a memory map is not writable
+        warnings.simplefilter("ignore", UserWarning)
+        whole = torch.from_numpy(masses) if masses.dtype == np.float16 else None
     first: tuple[int, int, int, float, float] | None = None
     bad_frames = bad_cells = 0
     for s in range(0, frames, step):
-        chunk = torch.from_numpy(
-            np.array(masses[s : s + step])
-        )  # a copy: memory maps are read-only
-        # Valid chunk: the largest m(O) + m(F) is <= 1 and the smallest mass >= 0 (within tol);
-        # NaN propagates through max and min and fails both comparisons.
-        top = (chunk[:, 0].float() + chunk[:, 1].float()).max()
-        if bool(top <= 1 + tol) and bool(chunk.min() >= -tol):
+        chunk = whole[s : s + step] if whole is not None else torch.from_numpy(masses[s : s + step])
+        # Fast path, in the stored float16: every m(O) + m(F) rounds to <= 1 (so is <= 1 + 2^-11)
+        # and every mass is >= -tol. NaN propagates through max and min and fails both.
+        if bool((chunk[:, 0] + chunk[:, 1]).max() <= 1.0) and bool(chunk.min() >= -tol):
             continue
-        bad = _invalid_masses(chunk.numpy())
+        bad = _invalid_masses(chunk.numpy())  # exact, in float32
         per_frame = bad.reshape(len(bad), -1).sum(axis=1)
+        if not per_frame.any():
+            continue
         bad_frames += int((per_frame > 0).sum())
         bad_cells += int(per_frame.sum())
         if first is None:
