@@ -114,10 +114,6 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
             f"stage.sequence_length={seq} but the dataset at {root} has windows of "
             f"{seq_data} frames"
         )
-    needed = ("train", "val", "test") if cfg.get("test_after_fit", True) else ("train", "val")
-    for split, reason in empty_splits(manifest).items():
-        if split in needed:
-            raise ShardError(f"data.root={root}: the {split} split has no windows: {reason}")
     shape = _grid_shape(manifest)
     if shape is not None:
         _fit_model_to_grid(cfg, shape, root)
@@ -129,6 +125,10 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
             f"{down} of model={model_cfg.get('_target_')}; use a grid whose size is a multiple "
             f"of {down} or a model with fewer layers"
         )
+    needed = ("train", "val", "test") if cfg.get("test_after_fit", True) else ("train", "val")
+    for split, reason in empty_splits(manifest).items():
+        if split in needed:
+            raise ShardError(f"data.root={root}: the {split} split has no windows: {reason}")
     return manifest
 
 
