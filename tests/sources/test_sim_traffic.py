@@ -1,5 +1,8 @@
 """Kinematics of the simulated agents: bounds respected, nobody overlaps, things stop and go."""
 
+import hashlib
+from collections import Counter
+
 import numpy as np
 import pytest
 
@@ -140,3 +143,38 @@ def test_bounds_and_overlaps_more_seeds(seed):
     s = run(seed, frames=200)
     test_speed_acceleration_yaw_rate_within_bounds(s)
     test_agents_never_overlap(s)
+
+
+PINNED_DIGEST = "6f0fff3d5f2c6d07972acc6f71f54a686fc85c177b1d255c28aa1cb7a1a3cf42"
+
+
+def _digest(trs, ego) -> str:
+    """sha256 over every trajectory (ego first): identity, steps, s, v, a and the pose half a
+    step after each recorded step, floats rounded to 1e-6 so last-bit noise cannot flip it."""
+    h = hashlib.sha256()
+    for tr in [ego, *trs]:
+        ag = tr.agent
+        ident = (ag.uid, ag.cls, ag.body, ag.paint, ag.route is None, int(tr.steps[0]))
+        h.update(repr((*ident, len(tr.steps))).encode())
+        _, x, y, hd = tr.pose_at(tr.steps.astype(float) + 0.5)
+        for arr in (np.asarray(ag.size), tr.s, tr.v, tr.a, x, y, hd):
+            h.update((np.round(np.asarray(arr, np.float64), 6) + 0.0).tobytes())
+    return h.hexdigest()
+
+
+def test_output_pinned():
+    """The traffic of one small seeded case, pinned to values recorded from the simulator
+    before traffic.py was split into modules: any change of behaviour fails here."""
+    scene = coerce(SceneConfig, None, "scene")
+    cfg = coerce(AgentsConfig, None, "agents")
+    entropy = (3, 777)
+    city = build_city(scene, entropy, 500.0)
+    trs, ego, warm = simulate_traffic(city, cfg, entropy, 30)
+    classes = Counter(tr.agent.cls for tr in trs)
+    assert (warm, len(trs), len(ego.steps)) == (50, 109, 82)
+    assert classes == {"pedestrian": 68, "vehicle": 40, "cyclist": 1}
+    assert sum(tr.agent.route is None for tr in trs) == 21
+    assert ego.s[-1] == pytest.approx(29.934368262319285, rel=1e-9)
+    assert ego.v[-1] == pytest.approx(3.5143106301331906, rel=1e-9)
+    assert sum(tr.s[-1] for tr in trs) == pytest.approx(1801.2795968220157, rel=1e-9)
+    assert _digest(trs, ego) == PINNED_DIGEST
