@@ -6,10 +6,11 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from dpocc.sources.sim.agents import DT
 from dpocc.sources.sim.config import AgentsConfig, SceneConfig, coerce
 from dpocc.sources.sim.geometry import rect_corners, rects_overlap
 from dpocc.sources.sim.scenery import build_scenery
-from dpocc.sources.sim.traffic import DT, simulate_traffic
+from dpocc.sources.sim.traffic import simulate_traffic
 from dpocc.sources.sim.world import build_city
 
 FRAMES = 80
@@ -132,7 +133,7 @@ def test_pedestrians_cross_at_crosswalks():
         if ag.cls != "pedestrian" or ag.route is None:
             continue
         for ev in ag.route.events:
-            if ev.crossing and tr.s[-1] > ev.chain[1][2]:
+            if ev.crossing and tr.s[-1] > ev.chain[1].s_exit:
                 crossed += 1
     assert crossed >= 1
 

@@ -6,9 +6,12 @@ counter-clockwise from +x.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 __all__ = [
+    "Pose",
     "bezier_turn",
     "path_curvature",
     "rect_corners",
@@ -20,6 +23,19 @@ __all__ = [
 
 KAPPA = 0.5523
 """Cubic Bezier control-arm ratio that approximates a quarter circle."""
+
+
+class Pose(NamedTuple):
+    """A planar pose in the world frame; the fields are floats or arrays of one shape.
+
+    Attributes:
+        x, y: position, m.
+        heading: rad, counter-clockwise from +x.
+    """
+
+    x: float | np.ndarray
+    y: float | np.ndarray
+    heading: float | np.ndarray
 
 
 def wrap_angle(a):

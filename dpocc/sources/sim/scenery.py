@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dpocc.sources.frame import ObjectType
+from dpocc.sources.sim.agents import VEHICLE_BODIES
 from dpocc.sources.sim.primitives import PrimitiveBuilder, Primitives, vehicle_parts
-from dpocc.sources.sim.traffic import VEHICLE_BODIES
 from dpocc.sources.sim.world import FURNITURE, City, Street
 
 __all__ = ["StaticObject", "StaticScene", "build_scenery"]
@@ -218,9 +218,9 @@ def _street_segment(
             u = u0 + 8.0 + float(rng.uniform(0, 3))
             while u < u1 - 14.0:
                 body = VEHICLE_BODIES[int(rng.choice(3, p=[0.55, 0.35, 0.10]))]
-                L = float(rng.uniform(*body[2]))
-                W = min(float(rng.uniform(*body[3])), st.parking_w - 0.3)
-                H = float(rng.uniform(*body[4]))
+                L = float(rng.uniform(*body.length))
+                W = min(float(rng.uniform(*body.width)), st.parking_w - 0.3)
+                H = float(rng.uniform(*body.height))
                 if rng.random() < park_occ:
                     jitter = float(rng.uniform(-0.12, 0.12))
                     p = st.point(u + L / 2, v + jitter)
@@ -229,7 +229,7 @@ def _street_segment(
                     z = b.z(x, y, raised=False)
                     obj = b.label(ObjectType.VEHICLE, "parked", (x, y, z + H / 2), (L, W, H), hd)
                     b.pb.add_parts(
-                        vehicle_parts(L, W, H, body[0], int(rng.choice([7, 8, 9]))),
+                        vehicle_parts(L, W, H, body.name, int(rng.choice([7, 8, 9]))),
                         x,
                         y,
                         hd,

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dpocc.sources.frame import Boxes, Frame
+from dpocc.sources.sim.agents import DT, EGO_CENTER_OFFSET
 from dpocc.sources.sim.config import AgentsConfig, ConfigError, LidarConfig, SceneConfig, coerce
 from dpocc.sources.sim.lidar import FRAME_PERIOD_S, LidarModel, pose_matrix
 from dpocc.sources.sim.primitives import (
@@ -27,7 +28,7 @@ from dpocc.sources.sim.primitives import (
     vehicle_parts,
 )
 from dpocc.sources.sim.scenery import StaticScene, build_scenery
-from dpocc.sources.sim.traffic import DT, EGO_CENTER_OFFSET, simulate_traffic
+from dpocc.sources.sim.traffic import simulate_traffic
 from dpocc.sources.sim.world import City, build_city
 
 __all__ = ["FrameTruth", "SimSegment", "SimSource"]

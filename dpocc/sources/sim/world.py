@@ -16,7 +16,7 @@ Layout (right-hand traffic, world frame x east, y north):
 * Every intersection is a *zone*: vehicle movements (approach lane -> exit lane) and crosswalk
   movements, with a fixed-time signal whose phases never hold two geometrically conflicting
   movements. Corner squares are unsignalled zones of pedestrian movements. Traffic
-  (``traffic.py``) reserves zones movement by movement, so agents never collide in them.
+  (``reservations.py``) reserves zones movement by movement, so agents never collide in them.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,6 +36,7 @@ __all__ = [
     "Ground",
     "Intersection",
     "Movement",
+    "Request",
     "Square",
     "Street",
     "Zone",
@@ -240,15 +242,36 @@ class Movement:
     radius: float
 
 
+class Request(NamedTuple):
+    """An agent's waiting request for a movement of a zone.
+
+    Attributes:
+        first_t: time of the first request, s (requests are served in this order).
+        key: the movement's key.
+        signal_ok: whether the signal allowed the movement at the latest request.
+        last_t: time of the latest request, s (refreshed every step while the agent waits).
+    """
+
+    first_t: float
+    key: tuple
+    signal_ok: bool
+    last_t: float
+
+
 class Zone:
-    """Mutually exclusive reservation of conflicting movements (see ``traffic.py``)."""
+    """Mutually exclusive reservation of conflicting movements (see ``reservations.py``).
+
+    Attributes:
+        holders: agent uid -> key of the movement it holds.
+        pending: agent uid -> its waiting :class:`Request`.
+    """
 
     def __init__(self, key: tuple):
         self.key = key
         self.movements: dict[tuple, Movement] = {}
         self._conflict: dict[tuple, bool] = {}
         self.holders: dict[int, tuple] = {}
-        self.pending: dict[int, float] = {}
+        self.pending: dict[int, Request] = {}
 
     def conflict(self, a: tuple, b: tuple) -> bool:
         """True when agents on movements ``a`` and ``b`` could touch."""
