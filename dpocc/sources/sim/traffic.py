@@ -25,6 +25,7 @@ Time ``t`` is seconds from the first frame (warm-up steps have ``t < 0``); the s
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,7 +37,7 @@ from dpocc.sources.sim.routes import Planner
 from dpocc.sources.sim.spawning import Spawner
 from dpocc.sources.sim.world import City
 
-__all__ = ["TrafficSim", "simulate_traffic"]
+__all__ = ["SimulatedTraffic", "TrafficSim", "simulate_traffic"]
 
 CLASSES = ("vehicle", "cyclist", "pedestrian")
 """The classes spawned to keep their densities, in spawning order."""
@@ -54,9 +55,13 @@ class TrafficSim:
         warmup_steps: steps before the first frame (global step ``warmup_steps`` is ``t = 0``).
 
     Attributes:
+        spawner: draws and places new agents (it owns the traffic generator).
+        planner: extends the agents' routes.
         agents: every agent that ever existed, in spawn order.
         active: the agents simulated now (the ego first).
         ego: the ego.
+        target: how many agents of each class the ego's neighbourhood should hold (updated
+            every 5 steps).
         step_idx: the global step :meth:`step` simulates next.
     """
 
@@ -181,18 +186,28 @@ class TrafficSim:
         self.step_idx += 1
 
 
+class SimulatedTraffic(NamedTuple):
+    """:func:`simulate_traffic`'s result.
+
+    Attributes:
+        trajectories: every agent's but the ego's, in spawn order.
+        ego: the ego's trajectory.
+        warmup_steps: the warm-up length in steps; global step ``warmup_steps + k`` is frame
+            ``k``'s time.
+    """
+
+    trajectories: list[Trajectory]
+    ego: Trajectory
+    warmup_steps: int
+
+
 def simulate_traffic(
     city: City, cfg: AgentsConfig, entropy: tuple, frames: int
-) -> tuple[list[Trajectory], Trajectory, int]:
+) -> SimulatedTraffic:
     """Run the traffic of a segment of ``frames`` frames.
 
     States are recorded at global steps ``0 .. warmup + frames + 1`` (one step past the last
     frame, so poses can be interpolated through the last frame's sweep).
-
-    Returns:
-        ``(trajectories, ego_trajectory, warmup_steps)``: the other agents' trajectories in
-        spawn order, the ego's, and the warm-up length in steps; global step
-        ``warmup_steps + k`` is frame ``k``'s time.
     """
     warm = round(cfg.warmup_s / DT)
     sim = TrafficSim(city, cfg, entropy, warm)
@@ -211,4 +226,4 @@ def simulate_traffic(
         out.append(Trajectory(ag, steps, s, v, a))
     ego = next(tr for tr in out if tr.agent is sim.ego)
     others = [tr for tr in out if tr.agent is not sim.ego]
-    return others, ego, warm
+    return SimulatedTraffic(others, ego, warm)
