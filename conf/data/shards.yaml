@@ -1,10 +1,11 @@
 # eOGM windows written by `python -m dpocc.generate` (dpocc/shards.py format).
 _target_: dpocc.data.OccupancyDataModule
 root: data/sim
-batch_size: 16          # SPEC section 6 [code]
+batch_size: 16          # the released code's (docs/decisions.md, "Optimizer and schedule")
 eval_batch_size: null   # defaults to batch_size
-samples_per_epoch: 2000 # SPEC section 6 [paper]: 2000 training windows drawn per epoch
+samples_per_epoch: 2000 # paper, IV-B: 2000 training windows drawn per epoch
 num_workers: 2
 pin_memory: null        # null: pin when CUDA is available
 seed: ${seed}
-val_limit: null         # the paper validates on the first 780 windows (SPEC section 4)
+# The paper validates on the first 780 windows (docs/decisions.md, "Validation and test windows").
+val_limit: null

@@ -1,17 +1,17 @@
-# Double-prong network (paper section III-C; SPEC section 5). 1,878,716 parameters
-# (static prong 1,603,198 + dynamic prong 275,518; paper table: 1.8M).
+# Double-prong network (paper section III-C; docs/decisions.md, "Double prong"). 1,878,716
+# parameters (static prong 1,603,198 + dynamic prong 275,518; paper table: 1.8M).
 _target_: dpocc.models.DoubleProng
-static_stack_sizes: [2, 48, 96]   # SPEC section 5: static prong, 3 PredNet layers
-dynamic_stack_sizes: [2, 48]      # SPEC section 5: dynamic prong, 2 PredNet layers
+static_stack_sizes: [2, 48, 96]   # static prong, 3 PredNet layers
+dynamic_stack_sizes: [2, 48]      # dynamic prong, 2 PredNet layers
 static_r_stack_sizes: null        # null: ConvLSTM channels = stack sizes (the authors' code)
 dynamic_r_stack_sizes: null
 static_dilation: 1
 # Paper: "2-dilated convolution in the second layer of the dynamic prong". The released code has no
-# dilated variant (SPEC section 5); ours dilates layer 1's gate and prediction convolutions
-# (docs/models.md, "Dilation").
+# dilated variant; ours dilates layer 1's gate and prediction convolutions (docs/decisions.md,
+# "Dilation of the dynamic prong"; docs/models.md, "Dilation").
 dynamic_dilation: [1, 2]
-kernel_size: 3                    # SPEC section 5: all convolutions 3x3, same padding, with bias
-# Unnormalized Dempster fusion for training (paper section IV-B, SPEC section 2); evaluation passes
+kernel_size: 3                    # all convolutions 3x3, same padding, with bias (authors' code)
+# Unnormalized Dempster fusion for training (paper section IV-B); evaluation passes
 # normalize=True to forward() or renormalizes with the returned conflict.
 normalize: false
 channels_last: true               # execution only: NHWC convolutions, same function

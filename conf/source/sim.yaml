@@ -4,7 +4,7 @@
 _target_: dpocc.sources.sim.SimSource
 num_segments: 10
 seed: 0
-frames_per_segment: 200          # 20 s at 10 Hz, like a Waymo segment (SPEC section 4)
+frames_per_segment: 200          # 20 s at 10 Hz, like a Waymo segment (paper, IV-A)
 
 scene:
   block_length_m: [60.0, 130.0]  # curb-to-curb distance between cross streets
@@ -79,17 +79,18 @@ agents:
     time_headway_s: [1.2, 1.8]
     min_gap: 2.5
 
+# The Waymo TOP's beams and mounting: docs/decisions.md, "TOP LiDAR calibration" and "Simulator".
 lidar:
-  beams: 64                      # Waymo TOP (SPEC section 8)
+  beams: 64                      # Waymo TOP
   columns: 2650                  # Waymo TOP range image width
-  inclination_min_deg: -17.6     # lowest beam (SPEC section 8)
-  inclination_max_deg: 2.4       # highest beam; SPEC section 8 gives +2.5 for the real TOP
-  mount_xyz: [1.43, 0.0, 2.184]  # TOP position in the vehicle frame (SPEC section 8)
-  mount_yaw_deg: 148.0           # TOP yaw in the vehicle frame (SPEC section 8)
+  inclination_min_deg: -17.6     # lowest beam
+  inclination_max_deg: 2.4       # highest beam; the real TOP reaches +2.5
+  mount_xyz: [1.43, 0.0, 2.184]  # TOP position in the vehicle frame
+  mount_yaw_deg: 148.0           # TOP yaw in the vehicle frame
   max_range_m: 75.0              # TOP range
   range_noise_m: 0.02            # Gaussian range noise (sigma)
   dropout_prob: 0.02             # random lost returns
   far_dropout_prob: 0.15         # extra loss at max range, growing as range^4
-  rolling_shutter: true          # per-column poses while the ego moves (SPEC section 8)
+  rolling_shutter: true          # per-column poses while the ego moves
   label_range_m: 75.0
   label_min_points: 1            # objects without LiDAR returns are not labelled
