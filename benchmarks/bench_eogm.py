@@ -8,7 +8,7 @@ poses). They are made first; only the pipeline is timed. Threads are limited to 
     python benchmarks/bench_eogm.py [--source sim|toy] [--frames 20] [--rolling-shutter]
 
 Target: under 30 ms for the whole per-frame pipeline; the authors' numpy code takes about 3.1 s
-per frame on this machine (SPEC section 9).
+per frame on this machine (docs/decisions.md, "Reference timings").
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from dpocc.eogm import EogmPipeline, GridSpec  # noqa: E402
 from dpocc.eogm.toy import ToySource  # noqa: E402
 
 STAGES = ("rays", "height_filter", "ground", "moving", "measurement", "fusion")
-AUTHORS_MS = 3100.0  # SPEC section 9
+AUTHORS_MS = 3100.0  # docs/decisions.md, "Reference timings"
 
 
 def main() -> None:
@@ -99,7 +99,7 @@ def main() -> None:
     verdict = "meets" if med < 30.0 else "misses"
     print(
         f"  target 30 ms: {verdict} it; {AUTHORS_MS / med:.0f}x faster than the authors' "
-        f"~{AUTHORS_MS / 1e3:.1f} s per frame (SPEC section 9 anchor)"
+        f"~{AUTHORS_MS / 1e3:.1f} s per frame (docs/decisions.md, 'Reference timings')"
     )
 
 

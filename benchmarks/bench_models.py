@@ -1,4 +1,4 @@
-"""CPU speed and memory of the four networks at the paper's sizes (SPEC sections 5 and 9).
+"""CPU speed and memory of the four networks at the paper's sizes.
 
 For every case (model, precision) a fresh subprocess builds the model from its Hydra config
 (``conf/model/<name>.yaml``), runs one untimed full-size warm-up iteration (oneDNN primitives,
@@ -22,6 +22,9 @@ prong's fp32 time measured in the same run, then an interleaved comparison in on
 (``--compare-rounds`` rounds of double prong bf16, double prong fp32, four-gate fp32, one
 fwd+bwd each), whose per-round ratios are robust to bursts of load from other processes, and
 MIM's peak memory.
+
+The sizes are those of docs/decisions.md, "Networks"; the timings and memory of other
+implementations to compare with are under "Reference timings" there.
 
 Usage::
 

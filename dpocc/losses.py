@@ -1,4 +1,4 @@
-"""The training loss of SPEC section 6: ``L = L_d + alpha * L_f``.
+"""The training loss ``L = L_d + alpha * L_f`` (paper, eq. 3-5; docs/decisions.md, "Loss").
 
 - ``L_f``: per predicted frame, the spatial **mean** over cells of ``|m - m_hat|`` for A in {O, F}
   (``m_hat`` the full, fused prediction).
@@ -53,7 +53,7 @@ def forecast_loss(
         prediction: full predicted masses ``(B, T, 2, H, W)``.
         dynamic_prediction: the dynamic prong's masses ``(B, T, 2, H, W)``, or None for networks
             without a dynamic output.
-        alpha: weight of the full term (the paper's 10, SPEC section 6).
+        alpha: weight of the full term (the paper's 10, IV-B).
         masked_weight: weight of the optional masked term, for networks without a dynamic output.
 
     Returns:

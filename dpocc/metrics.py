@@ -1,7 +1,7 @@
-"""Evaluation metrics on occupancy probability grids (SPEC section 7).
+"""Evaluation metrics on occupancy probability grids (docs/decisions.md, "Metrics").
 
 Every metric compares a target and a predicted p(O) grid (pignistic probability, unitless, in
-[0, 1]; SPEC section 2) and reduces over the last two dims ``(H, W)``, keeping every leading
+[0, 1]; paper, eq. 2) and reduces over the last two dims ``(H, W)``, keeping every leading
 dim. Functional forms take any ``(..., H, W)``; the :class:`torchmetrics.Metric` classes take
 ``(B, T, H, W)`` batches with ``T == horizon`` and report per predicted step.
 
@@ -46,9 +46,13 @@ __all__ = [
 ]
 
 OCCUPIED_THRESHOLD = 0.85
-"""IS discretization: a cell is occupied when p(O) >= 0.85 (SPEC section 7)."""
+"""IS discretization: a cell is occupied when p(O) >= 0.85.
+
+Both thresholds are those of the implementation the paper cites (docs/decisions.md,
+"Image similarity").
+"""
 FREE_THRESHOLD = 0.20
-"""IS discretization: a cell is free when p(O) < 0.20, occluded in between (SPEC section 7)."""
+"""IS discretization: a cell is free when p(O) < 0.20, occluded in between."""
 
 CLASS_NAMES = ("occupied", "occluded", "free")
 """Order of the per-class IS terms returned with ``return_terms=True``."""
@@ -172,7 +176,7 @@ def _dynamic_cell_mse_values(
 
 
 def occupancy_mse(target: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
-    """Mean squared error per grid (SPEC section 7, "MSE").
+    """Mean squared error per grid (paper, V-B).
 
     Args:
         target, pred: p(O) grids ``(..., H, W)`` in [0, 1].
@@ -188,7 +192,8 @@ def dynamic_mse(target: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor) ->
     """Dynamic MSE as in the paper: both grids multiplied by the target's dynamic mask.
 
     ``mean over all H * W cells of (mask * target - mask * pred)^2``; cells outside the mask
-    contribute zeros (SPEC section 7: the paper's values show the mean runs over all cells).
+    contribute zeros. The paper's values show that the mean runs over all cells
+    (docs/decisions.md, "Metrics").
 
     Args:
         target, pred: p(O) grids ``(..., H, W)`` in [0, 1].
@@ -490,13 +495,14 @@ def image_similarity(
     return_terms: bool = False,
     chunk: int | None = None,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-    """Image similarity (Birk and Carpin 2006) exactly as SPEC section 7; lower is better.
+    """Image similarity (Birk and Carpin 2006) as the paper computes it; lower is better.
 
     Each grid is discretized: occupied where ``p >= occupied``, else occluded where
     ``p >= free``, else free. For each class c, ``d(a, b)`` is the mean over the cells of class
     c in ``a`` of the city-block (L1, 4-neighbour) distance, in cells, to the nearest cell of
     class c in ``b``; if ``a`` or ``b`` (or both) has no cell of class c, ``d(a, b) = H + W``.
-    ``IS = sum over classes of d(target, pred) + d(pred, target)``.
+    ``IS = sum over classes of d(target, pred) + d(pred, target)``. This is the definition of
+    the implementation the paper cites (docs/decisions.md, "Image similarity").
 
     Computed with exact integer distance transforms (no approximation, no loop over cells or
     frames), by the same code on CPU and CUDA; ``docs/metrics.md`` explains the algorithm.
@@ -623,7 +629,7 @@ class _PerStepMetric(Metric):
 
 
 class OccupancyMSE(_PerStepMetric):
-    """Per-step MSE of p(O) grids, :func:`occupancy_mse` (SPEC section 7).
+    """Per-step MSE of p(O) grids, :func:`occupancy_mse`.
 
     Args:
         horizon: number of predicted steps T of each update's ``(B, T, H, W)`` batch.
@@ -654,11 +660,12 @@ class DynamicCellMSE(_PerStepMetric):
 
 
 class ImageSimilarity(_PerStepMetric):
-    """Per-step image similarity, :func:`image_similarity` (SPEC section 7).
+    """Per-step image similarity, :func:`image_similarity`.
 
     Args:
         horizon: number of predicted steps T.
-        occupied, free: discretization thresholds (defaults from SPEC section 7).
+        occupied, free: discretization thresholds (defaults :data:`OCCUPIED_THRESHOLD`,
+            :data:`FREE_THRESHOLD`).
         chunk: grid pairs per vectorized batch (speed only), as in :func:`image_similarity`.
     """
 

@@ -21,9 +21,9 @@ readable. Valid values: finite masses with ``m(O) >= 0``, ``m(F) >= 0``, ``m(O) 
 ``python -m dpocc.shards verify DATASET`` (or ``dpocc-verify DATASET``) checks every shard of a
 dataset and prints what is broken.
 
-Windows (SPEC section 4): the split is by segment; a training window lies inside a run of at
-least ``min_run`` consecutive frames with a non-empty dynamic mask; validation windows overlap
-(``stride``); test windows do not (stride = sequence length).
+Windows (docs/decisions.md, "Sequences and splits"): the split is by segment; a training window
+lies inside a run of at least ``min_run`` consecutive frames with a non-empty dynamic mask;
+validation windows overlap (``stride``); test windows do not (stride = sequence length).
 """
 
 from __future__ import annotations
@@ -530,7 +530,7 @@ def train_windows(mask_cells: Sequence[int], length: int, stride: int, min_run: 
         mask_cells: per-frame number of dynamic-mask cells.
         length: window length (frames).
         stride: distance between window starts within a run.
-        min_run: shortest run kept (SPEC §4: 20, the sequence length).
+        min_run: shortest run kept (the released code's 20, the sequence length).
 
     Returns:
         Sorted window starts; no window crosses a run's end.

@@ -1,4 +1,4 @@
-"""Temporal fusion of measurement grids (SPEC section 2 and section 3, step 6).
+"""Temporal fusion of measurement grids (docs/decisions.md, "Temporal fusion").
 
 The posterior of frame ``t - 1`` is resampled into the grid of frame ``t`` (backward warp: every
 current cell looks up where its centre was in the previous grid, so no cell inside the overlap is
@@ -110,7 +110,8 @@ class TemporalFilter:
 
     Args:
         grid: the grid.
-        alpha: discount of the previous posterior (0.9 [code], SPEC §2).
+        alpha: discount of the previous posterior (0.9 [code]; see "Information aging" in
+            docs/decisions.md).
         interpolation: resampling of the previous posterior, see :func:`warp_masses`.
     """
 

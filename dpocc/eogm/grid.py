@@ -1,4 +1,4 @@
-"""Grid geometry of the egocentric eOGM (SPEC section 1).
+"""Grid geometry of the egocentric eOGM (docs/decisions.md, "Coordinates and grid").
 
 The grid is fixed to the vehicle frame (x forward, y left, metres) with the vehicle origin at its
 centre. Arrays are indexed ``[row, col]`` with the row along y and the column along x; the centre
@@ -18,7 +18,10 @@ import numpy as np
 __all__ = ["EGO_FOOTPRINT", "GridSpec", "ego_footprint_mask"]
 
 EGO_FOOTPRINT: tuple[float, float, float, float] = (-0.8, 4.371, -1.0, 1.0)
-"""Ego vehicle footprint ``(x_min, x_max, y_min, y_max)`` in metres, vehicle frame (SPEC §1)."""
+"""Ego vehicle footprint ``(x_min, x_max, y_min, y_max)`` in metres, vehicle frame.
+
+The released code's rectangle (docs/decisions.md, "Ego footprint").
+"""
 
 
 @dataclass(frozen=True)
@@ -125,7 +128,7 @@ def ego_footprint_mask(
 
     Args:
         grid: the grid.
-        footprint: ``(x_min, x_max, y_min, y_max)`` metres, vehicle frame (SPEC §1).
+        footprint: ``(x_min, x_max, y_min, y_max)`` metres, vehicle frame.
 
     Returns:
         ``(H, W)`` bool.

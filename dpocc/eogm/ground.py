@@ -1,8 +1,8 @@
-"""Ground segmentation by ring-wise region growing (SPEC section 3, step 4; Postica et al. 2016).
+"""Ground segmentation by ring-wise region growing (docs/decisions.md, "Ground segmentation").
 
 Points are binned into a square grid (cell 1/3 m) centred on the vehicle origin. Starting from the
 cell under the sensor, whose reference ground height is ``seed_z`` (the vehicle origin lies on the
-ground, SPEC §1, so the ground under the TOP LiDAR mounted 2.184 m up is at z = 0), the growth
+ground, so the ground under the TOP LiDAR mounted 2.184 m up is at z = 0), the growth
 proceeds outward ring by ring, a ring being the cells at one Chebyshev distance from the sensor
 cell. For a cell of ring ``k``:
 
@@ -15,7 +15,9 @@ cell. For a cell of ring ``k``:
   growth continues behind obstacles and through empty cells.
 
 A point is ground when its cell is ground. ``s = 0.12 m`` [code]. Each ring is processed with
-vectorized numpy; only the rings are looped over.
+vectorized numpy; only the rings are looped over. (The paper segments the ground with a Markov
+random field after Postica et al. 2016; the region growing is the released code's, with two of
+its errors corrected.)
 """
 
 from __future__ import annotations
@@ -40,8 +42,9 @@ class GroundConfig:
         flatness: the threshold ``s``, metres (0.12 m [code]): a ground cell's points span
             less than this.
         max_step: a ground cell's max z lies within this of its reference height, metres;
-            None (default) uses ``flatness``, the SPEC's single ``s``. Raise it to let the
-            growth climb kerbs higher than ``s`` (see docs/eogm.md).
+            None (default) uses ``flatness``, the released code's single ``s``. Raise it to let
+            the growth climb kerbs higher than ``s`` (docs/decisions.md, "Kerb step";
+            docs/eogm.md).
         seed_z: reference ground height (vehicle frame, metres) of the sensor's cell.
     """
 

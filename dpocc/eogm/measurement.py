@@ -1,4 +1,4 @@
-"""Measurement grids from LiDAR rays (SPEC section 3, step 5; masses from SPEC section 2).
+"""Measurement grids from LiDAR rays (docs/decisions.md, "Free space", "Measurement masses").
 
 A cell is **occupied** when a non-ground point (below the height limit) falls in it, **free**
 when a ray from the sensor crosses it before the ray's first occupied cell and before the ray's
@@ -9,9 +9,9 @@ Polar formulation
 Rays are grouped into ``n_bins`` equal azimuth bins around the sensor; bin ``b`` is centred on
 ``-pi + (b + 0.5) * 2 pi / n_bins``. With ``n_bins`` equal to the range image's column count,
 these centres are exactly the vehicle-frame azimuths of the columns of a Waymo-style range image
-(SPEC section 8), so each bin is one column of beams. For each bin the cells its centre ray
-crosses are found once per grid by exact traversal (every crossing of a grid line, in order,
-with the distance ``r_in`` at which the ray enters each cell). Per frame:
+(docs/decisions.md, "Range image geometry"), so each bin is one column of beams. For each bin
+the cells its centre ray crosses are found once per grid by exact traversal (every crossing of a
+grid line, in order, with the distance ``r_in`` at which the ray enters each cell). Per frame:
 
 - ``reach[b]`` = the farthest 2-D return distance of the bin's rays (``inf`` for a beam without
   a return);
@@ -40,10 +40,13 @@ __all__ = ["MeasurementConfig", "RayCaster", "measurement_masses"]
 class MeasurementConfig:
     """Measurement masses and ray settings.
 
+    The defaults and their sources: docs/decisions.md, "Measurement masses" (the masses),
+    "Ego footprint" (``ego_mass``) and "Free space" (the rays).
+
     Attributes:
-        occupied_mass: m(O) of an occupied cell (0.95 [code], SPEC §2).
+        occupied_mass: m(O) of an occupied cell (0.95 [code]).
         free_mass: m(F) of a free cell (0.95 [code]).
-        ego_mass: m(O) of the ego footprint cells (1.0 [code], SPEC §1).
+        ego_mass: m(O) of the ego footprint cells (1.0 [code]).
         azimuth_bins: number of azimuth bins; None uses the range image's column count (or
             2048 for frames given as points).
         miss_range: 2-D length (metres) of a beam without a return; None: to the grid border.

@@ -1,4 +1,4 @@
-"""Moving-object classification from tracked boxes and dynamic points (SPEC section 3, 2-3).
+"""Moving-object classification from tracked boxes and dynamic points.
 
 A tracked object is moving in frame ``t`` when its box centre, with both centres expressed in the
 vehicle frame of ``t`` (``inv(pose_t) @ pose_t+1 @ c_t+1``), moves in 2-D by more than its type's
@@ -6,6 +6,8 @@ threshold between ``t`` and ``t + 1``. The paper's thresholds are 1.4 m/s for ve
 0.8 m/s for pedestrians and cyclists, i.e. 0.14 m and 0.08 m per frame at 10 Hz. An object absent
 from either frame is not moving. Points inside a moving box, enlarged by 0.4 m in length and in
 width (not in height), are dynamic.
+
+Sources: docs/decisions.md, "Moving objects" and "Dynamic points and mask".
 """
 
 from __future__ import annotations
@@ -28,10 +30,10 @@ __all__ = [
 ]
 
 DEFAULT_THRESHOLDS: dict[str, float | None] = {
-    "vehicle": 0.14,  # 1.4 m/s at 10 Hz [paper], SPEC §3.2
+    "vehicle": 0.14,  # 1.4 m/s at 10 Hz [paper]
     "pedestrian": 0.08,  # 0.8 m/s at 10 Hz [paper]
     "cyclist": 0.08,  # 0.8 m/s at 10 Hz [paper]
-    "unknown": 0.08,  # SPEC §3.2: unknown type uses the pedestrian/cyclist threshold
+    "unknown": 0.08,  # [code]: unknown type uses the pedestrian/cyclist threshold
     "sign": None,  # signs never move
 }
 """Per-frame centre displacement (metres) above which an object is moving; None: never."""
@@ -151,7 +153,7 @@ def points_in_boxes(
         xyz: ``(N, 3)`` points, metres, in the boxes' frame.
         boxes: the boxes (centre, size = length, width, height; heading about z).
         select: ``(len(boxes),)`` bool, the boxes to test (default: all).
-        enlarge: metres added to the length and to the width (0.4 m, SPEC §3.3); the height is
+        enlarge: metres added to the length and to the width (0.4 m [code]); the height is
             not enlarged.
 
     Returns:

@@ -1,4 +1,4 @@
-"""From a stream of Frames to eOGMs and dynamic masks (SPEC sections 1-3).
+"""From a stream of Frames to eOGMs and dynamic masks (docs/decisions.md, "eOGM generation").
 
 Per frame ``t`` of a segment:
 
@@ -11,11 +11,11 @@ Per frame ``t`` of a segment:
    segment); dynamic mask = occupied cells holding a non-ground point inside an enlarged moving
    box (:mod:`dpocc.eogm.moving`);
 6. fusion with the warped, discounted posterior of ``t - 1`` (:mod:`dpocc.eogm.fusion`);
-7. output: the posterior with the ego footprint painted ``m(O) = 1`` (SPEC §1).
+7. output: the posterior with the ego footprint painted ``m(O) = 1``.
 
 The ego footprint is painted on the output only: the filter state keeps what was observed there,
 so a moving ego does not leave a trail of occupied mass behind it (the released code feeds the
-footprint through the filter, which does).
+footprint through the filter, which does; docs/decisions.md, "Ego footprint").
 """
 
 from __future__ import annotations
@@ -59,16 +59,20 @@ _POINTS_BINS = 2048
 class EogmConfig:
     """Settings of the per-frame pipeline (``conf/eogm/*.yaml``).
 
+    The source of each default is in docs/decisions.md, under the heading quoted with it.
+
     Attributes:
-        max_height: points at or above this z (metres, vehicle frame) are dropped (3.0 m, SPEC
-            §3.1).
+        max_height: points at or above this z (metres, vehicle frame) are dropped (3.0 m,
+            "Height filter").
         moving_thresholds: per-type centre displacement per frame (metres) above which an object
-            is moving; keys vehicle, pedestrian, cyclist, unknown, sign; None: never.
-        box_enlarge: metres added to a moving box's length and width (0.4 m, SPEC §3.3).
-        ego_footprint: ``(x_min, x_max, y_min, y_max)`` metres (SPEC §1).
+            is moving; keys vehicle, pedestrian, cyclist, unknown, sign; None: never
+            ("Moving objects").
+        box_enlarge: metres added to a moving box's length and width (0.4 m,
+            "Dynamic points and mask").
+        ego_footprint: ``(x_min, x_max, y_min, y_max)`` metres ("Ego footprint").
         ground: :class:`GroundConfig`.
         measurement: :class:`MeasurementConfig`.
-        alpha: discount of the previous posterior (0.9, SPEC §2).
+        alpha: discount of the previous posterior (0.9, "Information aging").
         interpolation: resampling of the previous posterior, ``bilinear`` or ``nearest``.
     """
 

@@ -1,10 +1,10 @@
 """LiDAR returns and rays of one frame in the vehicle frame.
 
 :class:`RangeImageProjector` converts a range image to vehicle-frame points exactly as
-:func:`dpocc.sources.frame.range_image_to_points` does (SPEC section 8), but with the per-pixel
+:func:`dpocc.sources.frame.range_image_to_points` does, but with the per-pixel
 beam directions computed once per calibration, so a frame costs a few multiply-adds per pixel.
 It also returns the azimuth of every pixel without a return: those beams are rays that cross the
-whole grid (SPEC section 3, step 5).
+whole grid (docs/decisions.md, "Free space").
 """
 
 from __future__ import annotations

@@ -2,10 +2,11 @@
 
 Not a simulator: a flat ground plane (z = 0) and oriented boxes moving at constant velocity,
 seen by a spinning LiDAR with a Waymo-like geometry (mounted at (1.43, 0, 2.184) m, 64 beams
-from -17.6 to +2.5 degrees, SPEC section 8), rendered by exact ray casting. It yields real
-:class:`dpocc.sources.frame.Frame` records with range images, labelled boxes and poses, so the
-pipeline's answers can be checked against known geometry. :class:`ToySource` follows the source
-contract (``segment_names()``, ``frames(name)``; picklable and deterministic).
+from -17.6 to +2.5 degrees like the real TOP: docs/decisions.md, "TOP LiDAR calibration"),
+rendered by exact ray casting. It yields real :class:`dpocc.sources.frame.Frame` records with
+range images, labelled boxes and poses, so the pipeline's answers can be checked against known
+geometry. :class:`ToySource` follows the source contract (``segment_names()``,
+``frames(name)``; picklable and deterministic).
 """
 
 from __future__ import annotations

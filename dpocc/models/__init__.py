@@ -1,11 +1,12 @@
-"""Forecasting networks: PredNet, the double prong, PredRNN++ and MIM (SPEC section 5).
+"""Forecasting networks: PredNet, the double prong, PredRNN++ and MIM.
 
 All are plain ``torch.nn`` modules sharing the :class:`Forecaster` interface::
 
     prediction = model(masses, mask, extrap_start=None)   # masses (B, T, 2, H, W)
     prediction.masses                                      # (B, T, 2, H, W)
 
-Output index ``t`` is the estimate of frame ``t`` from frames ``< t``. See ``docs/models.md``.
+Output index ``t`` is the estimate of frame ``t`` from frames ``< t``. See ``docs/models.md``;
+the sources of their sizes and semantics are in docs/decisions.md, "Networks".
 """
 
 from dpocc.models.base import (

@@ -1,6 +1,6 @@
 """What every forecasting network shares: the output record, the input checks, valid masses.
 
-Conventions (SPEC sections 2 and 5):
+Conventions (docs/decisions.md, "Mass tensors" and "Networks"):
 
 * Inputs are eOGM sequences ``masses (B, T, 2, H, W)``: channel 0 m(O), channel 1 m(F), unitless
   in [0, 1]. The double prong also takes the binary dynamic mask ``(B, T, H, W)``.
@@ -81,10 +81,11 @@ class Prediction:
 def valid_masses(raw: Tensor) -> Tensor:
     """Map raw network outputs to valid masses: the one projection every model applies.
 
-    Each channel goes through ``relu`` and is clipped at 1 (PredNet's layer-0 activation and
-    ``pixel_max`` clip, SPEC section 5), then both channels are divided by
-    ``max(1, m(O) + m(F))``, so the result is non-negative with ``m(O) + m(F) <= 1`` whatever the
-    input. Cells whose two channels already sum to at most 1 pass through unchanged.
+    Each channel goes through ``relu`` and is clipped at 1 (the released PredNet's layer-0
+    activation and ``pixel_max`` clip), then both channels are divided by ``max(1, m(O) + m(F))``
+    (docs/decisions.md, "Output head"), so the result is non-negative with ``m(O) + m(F) <= 1``
+    whatever the input. Cells whose two channels already sum to at most 1 pass through
+    unchanged.
 
     Args:
         raw: ``(..., 2, H, W)`` any real values.

@@ -1,4 +1,4 @@
-"""PredNet (Lotter et al. 2016) with the semantics of the authors' Keras layer (SPEC section 5).
+"""PredNet (Lotter et al. 2016) with the semantics of the authors' Keras layer.
 
 Per layer ``l`` (``l = 0`` the input layer, ``L`` layers in all) there are a recurrent unit
 ``R_l`` (a ConvLSTM with ``R_l`` channels), a prediction ``Ahat_l`` and a target ``A_l`` (``S_l``
@@ -24,6 +24,7 @@ as Keras' ``pixel_max``, then the division that keeps ``m(O) + m(F) <= 1``), the
 formulation, whose gradient vanishes once every output is negative (docs/models.md).
 
 Every convolution is ``k x k`` (3 by default), "same" padding, with bias; all states start at 0.
+These semantics and their sources: docs/decisions.md, "PredNet semantics".
 
 Time indexing. ``Ahat_0`` of step ``t`` is computed before step ``t``'s frame is seen, from the
 states of step ``t - 1``, so it is the estimate of frame ``t`` from frames ``< t``: output index
@@ -95,7 +96,7 @@ class PredNet(Forecaster):
             ``stack_sizes``.
         dilation: per-layer dilation (an int applies to every layer); see the module docstring
             for the convolutions it applies to.
-        kernel_size: odd filter size of every convolution (SPEC section 5: 3).
+        kernel_size: odd filter size of every convolution (3 in the released code).
         channels_last: run the convolutions on channels-last (NHWC) tensors, the faster layout
             for oneDNN on CPU and for cuDNN under mixed precision. The result does not depend on it.
         return_errors: return the per-layer error units in :attr:`Prediction.errors`.

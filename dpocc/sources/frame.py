@@ -1,9 +1,10 @@
-"""The `Frame` record shared by every sensor source, and range-image geometry (SPEC section 8).
+"""The `Frame` record shared by every sensor source, and range-image geometry.
 
 Frames follow the Waymo Open Dataset conventions: the vehicle frame has x forward, y left, z up,
 origin at the rear-axle centre on the ground; lengths are metres, angles radians, times
 microseconds. A source (the simulator, the Waymo v2 reader) yields Frames; nothing downstream
-knows which source made them.
+knows which source made them. The range-image geometry is that of docs/decisions.md,
+"Range image geometry".
 """
 
 from __future__ import annotations
@@ -159,7 +160,7 @@ def beam_inclinations_rows(calibration: LidarCalibration, beams: int) -> np.ndar
 
     Uses the calibration's per-beam values when their count matches ``beams``; otherwise
     ``beams`` rows spread uniformly between the lowest and highest values, row k (lowest first)
-    at ``min + (k + 0.5) / beams * (max - min)`` (SPEC section 8).
+    at ``min + (k + 0.5) / beams * (max - min)`` (docs/decisions.md, "Range image geometry").
     """
     inc = calibration.beam_inclinations
     if len(inc) != beams:
@@ -171,8 +172,9 @@ def beam_inclinations_rows(calibration: LidarCalibration, beams: int) -> np.ndar
 def column_azimuths(extrinsic: np.ndarray, columns: int) -> np.ndarray:
     """Azimuth of each range-image column in the sensor frame, ``(columns,)`` radians.
 
-    ``((W - c - 0.5) / W * 2 - 1) * pi - atan2(E[1, 0], E[0, 0])`` (SPEC section 8): column 0
-    looks backwards (about +pi in the vehicle frame) and azimuth decreases with the column.
+    ``((W - c - 0.5) / W * 2 - 1) * pi - atan2(E[1, 0], E[0, 0])``: column 0 looks backwards
+    (about +pi in the vehicle frame) and azimuth decreases with the column (docs/decisions.md,
+    "Range image geometry").
     """
     e = np.asarray(extrinsic, dtype=np.float64)
     c = np.arange(columns, dtype=np.float64)
@@ -205,7 +207,7 @@ def range_image_to_points(
     *,
     return_pixels: bool = False,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-    """Convert a range image to a point cloud in the vehicle frame (SPEC section 8).
+    """Convert a range image to a point cloud in the vehicle frame.
 
     Args:
         range_image: ``(beams, columns, C)``; channel 0 range in metres (<= 0: no return),
@@ -266,7 +268,7 @@ def points_to_range_image(
     iterations: int = 3,
 ) -> np.ndarray:
     """Project vehicle-frame points into a range image: the inverse of
-    :func:`range_image_to_points` (SPEC section 8 geometry).
+    :func:`range_image_to_points`.
 
     Each point goes to the column whose azimuth is nearest and the row whose inclination is
     nearest; when several points land in one pixel the nearest wins. With ``pixel_pose`` the

@@ -2,7 +2,8 @@
 
 ``python -m dpocc.sources.sim.bev --seed 0 --frame 50 --out bev.png`` draws the points in the
 vehicle frame coloured by height, the labelled boxes coloured by class (solid and filled when
-moving, dashed when stationary, SPEC section 3 thresholds) and the ego's footprint.
+moving, dashed when stationary, by the thresholds of docs/decisions.md, "Moving objects") and
+the ego's footprint.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ CLASS_COLORS = {
     int(ObjectType.SIGN): "tab:orange",
     int(ObjectType.UNKNOWN): "tab:gray",
 }
-EGO_FOOTPRINT = (-0.8, 4.371, -1.0, 1.0)  # SPEC section 1
+EGO_FOOTPRINT = (-0.8, 4.371, -1.0, 1.0)  # docs/decisions.md, "Ego footprint"
 
 
 def draw_bev(frame, moving: np.ndarray, out: str, extent: float = 50.0, title: str = "") -> None:

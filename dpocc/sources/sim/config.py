@@ -373,7 +373,7 @@ class AgentsConfig:
 
 @dataclass
 class LidarConfig:
-    """A spinning 64-beam LiDAR like the Waymo TOP (SPEC section 8).
+    """A spinning 64-beam LiDAR like the Waymo TOP (docs/decisions.md, "Simulator").
 
     Attributes:
         beams: number of beams (range-image rows).

@@ -1,10 +1,10 @@
 """Moving / stationary classification of labelled boxes between consecutive frames.
 
-SPEC section 3: an object is moving when its box centre moves, in 2-D, more than 0.14 m
-(vehicles) or 0.08 m (every other type) between consecutive frames, both centres expressed in
-the same frame (``inv(pose_t) @ pose_t+1 @ c_t+1``). An object absent from either frame is not
-moving. (The eOGM pipeline has its own implementation; this one serves the simulator's
-statistics and pictures.)
+An object is moving when its box centre moves, in 2-D, more than 0.14 m (vehicles) or 0.08 m
+(every other type) between consecutive frames, both centres expressed in the same frame
+(``inv(pose_t) @ pose_t+1 @ c_t+1``); docs/decisions.md, "Moving objects". An object absent
+from either frame is not moving. (The eOGM pipeline has its own implementation, in which signs
+never move; this one serves the simulator's statistics and pictures.)
 """
 
 from __future__ import annotations

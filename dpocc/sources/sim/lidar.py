@@ -1,6 +1,6 @@
 """A spinning 64-beam LiDAR (Waymo TOP-like) cast against analytic ground and primitives.
 
-Geometry follows :func:`dpocc.sources.frame.range_image_to_points` exactly (SPEC section 8):
+Geometry follows :func:`dpocc.sources.frame.range_image_to_points` exactly:
 row 0 is the highest beam, column ``c`` looks at sensor azimuth
 ``((W - c - 0.5) / W * 2 - 1) * pi - atan2(E[1, 0], E[0, 0])``, and a pixel's ray starts at
 the sensor origin of the vehicle pose of that column's firing time.

@@ -1,9 +1,9 @@
 """Statistics of simulated segments.
 
 ``python -m dpocc.sources.sim.stats`` simulates a default segment (seed 0, 200 frames, 2650
-columns) and prints points per frame, labelled and moving objects per class (moving: SPEC
-section 3 thresholds between consecutive frames), the fraction of frames with at least one
-moving object, the ego's speed profile and the time taken.
+columns) and prints points per frame, labelled and moving objects per class (moving: the
+thresholds of docs/decisions.md, "Moving objects", between consecutive frames), the fraction of
+frames with at least one moving object, the ego's speed profile and the time taken.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 ``WaymoSource(root, split, segments, return_index)`` yields :class:`dpocc.sources.frame.Frame`
 records of the TOP LiDAR (range image, per-pixel pose, frame pose, calibration, boxes) from
-``{root}/{split}/{component}/{segment}.parquet``; pyarrow only, no TensorFlow (SPEC section 8).
+``{root}/{split}/{component}/{segment}.parquet``; pyarrow only, no TensorFlow.
 ``write_segment_v2`` writes Frames, e.g. simulated ones, in the same layout;
 ``python -m dpocc.sources.waymo export`` does it for the simulator. See ``docs/waymo.md``.
 """

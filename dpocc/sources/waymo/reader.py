@@ -1,11 +1,11 @@
 """``WaymoSource``: Frames from a Waymo Open Dataset v2 (parquet) root, TOP LiDAR only.
 
-SPEC sections 4 and 8. Per segment the reader first scans the small columns (keys and image
-shapes of ``lidar`` and ``lidar_pose``; the whole of ``vehicle_pose``, ``lidar_box`` and
-``lidar_calibration``), checks that the components agree, and then streams the large value
-lists of ``lidar`` and ``lidar_pose`` one row at a time (``ParquetFile.iter_batches`` over the
-row groups that hold TOP rows, with buffered reads), so a segment's range images never sit in
-memory together.
+Per segment the reader first scans the small columns (keys and image shapes of ``lidar`` and
+``lidar_pose``; the whole of ``vehicle_pose``, ``lidar_box`` and ``lidar_calibration``), checks
+that the components agree, and then streams the large value lists of ``lidar`` and
+``lidar_pose`` one row at a time (``ParquetFile.iter_batches`` over the row groups that hold TOP
+rows, with buffered reads), so a segment's range images never sit in memory together. What is
+read and why: docs/decisions.md, "Waymo Open Dataset" and "Range image geometry".
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ _BOX_TYPES = frozenset(int(t) for t in ObjectType)
 
 
 class WaymoSource:
-    """Frames of the TOP LiDAR from a Waymo Open Dataset v2 root (SPEC section 8).
+    """Frames of the TOP LiDAR from a Waymo Open Dataset v2 root.
 
     Args:
         root: directory holding ``{split}/{component}/{segment_context_name}.parquet`` for the
@@ -74,7 +74,7 @@ class WaymoSource:
         split: sub-directory of ``root`` (``training``, ``validation``, ``testing``).
         segments: segment context names to use, in this order; None lists every segment of
             the split (sorted).
-        return_index: 1 for the first return (the paper's input, SPEC section 4) or 2 for the
+        return_index: 1 for the first return (the paper's input) or 2 for the
             second; the per-pixel pose is the first return's either way (Waymo stores one).
 
     Frames carry the range image ``(64, 2650, 4)`` float32 (range m, intensity, elongation,
@@ -425,7 +425,7 @@ class SegmentReader:
 
         Inclinations are the file's ``values`` when present, else ``beams`` values spread
         uniformly between ``min`` and ``max`` (row k at ``min + (k + 0.5) / beams * (max -
-        min)``, lowest first; SPEC section 8).
+        min)``, lowest first).
         """
         if beams not in self._calibrations:
             if self._inc_values is not None:

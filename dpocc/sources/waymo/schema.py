@@ -1,6 +1,6 @@
 """Column names, declared Arrow types and type checks of the Waymo Open Dataset v2 components.
 
-SPEC section 8. A v2 root holds ``{root}/{split}/{component}/{segment_context_name}.parquet``.
+A v2 root holds ``{root}/{split}/{component}/{segment_context_name}.parquet``.
 Column names are the flattened v2 names: keys ``key.<field>``, component fields
 ``[<ComponentClass>].<field>.<subfield>``. Images are stored as a flat value list plus a
 ``shape`` list (row-major, ``[H, W, C]``); 4 x 4 transforms as 16 doubles, row-major.

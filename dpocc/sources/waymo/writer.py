@@ -1,7 +1,7 @@
 """Write Frames (e.g. simulated segments) in the Waymo Open Dataset v2 layout.
 
 ``write_segment_v2(frames, root, split, name)`` writes the five components the reader uses,
-with the v2 column names and declared types (SPEC section 8): keys ``key.*``; range images and
+with the v2 column names and declared types: keys ``key.*``; range images and
 per-pixel poses as a flat float32 value list plus an int32 ``[H, W, C]`` shape (row-major);
 4 x 4 transforms as 16 float64 values, row-major; boxes as flat ``box.center.x`` ... columns.
 Each file is written to a temporary name and renamed when complete.
