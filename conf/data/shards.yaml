@@ -7,5 +7,6 @@ samples_per_epoch: 2000 # paper, IV-B: 2000 training windows drawn per epoch
 num_workers: 2
 pin_memory: null        # null: pin when CUDA is available
 seed: ${seed}
-# The paper validates on the first 780 windows (docs/decisions.md, "Validation and test windows").
+# null: every validation window. The paper validates on 780 windows, the released code on the
+# first 780 (experiment=paper; docs/decisions.md, "Validation and test windows").
 val_limit: null
