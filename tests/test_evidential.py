@@ -1,7 +1,8 @@
-"""Property and hand-case tests of the Dempster-Shafer algebra (SPEC section 2).
+"""Property and hand-case tests of the Dempster-Shafer algebra.
 
-The reference for Dempster's rule is a power-set implementation written here: masses live on
-the subsets of {O, F} and every pair of focal elements is intersected explicitly.
+The algebra is that of docs/decisions.md, "Evidential masses". The reference for Dempster's rule
+is a power-set implementation written here: masses live on the subsets of {O, F} and every pair
+of focal elements is intersected explicitly.
 """
 
 from __future__ import annotations
@@ -260,8 +261,8 @@ def test_discount_hand_case_and_bad_alpha():
 
 @pytest.mark.parametrize(("channel", "measured"), [(0, "occupied"), (1, "free")])
 def test_steady_state_of_aged_filter(channel, measured):
-    # SPEC section 2: m -> combine(discount(m, 0.9), z) with a constant 0.95 measurement
-    # converges to x = 1 - 0.05 (1 - 0.9 x), i.e. x = 0.95 / 0.955.
+    # docs/decisions.md, "Information aging": m -> combine(discount(m, 0.9), z) with a constant
+    # 0.95 measurement converges to x = 1 - 0.05 (1 - 0.9 x), i.e. x = 0.95 / 0.955.
     z = torch.zeros(2, 1, 1, dtype=torch.float64)
     z[channel] = 0.95
     m = ev.vacuous((2, 1, 1), dtype=torch.float64)

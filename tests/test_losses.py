@@ -1,4 +1,4 @@
-"""The training loss against hand-computed values on a 2 x 2 grid (SPEC section 6)."""
+"""The training loss against hand-computed values on a 2 x 2 grid (docs/decisions.md, "Loss")."""
 
 import pytest
 import torch

@@ -1,4 +1,4 @@
-"""Tests of dpocc.metrics (SPEC section 7) against independent slow implementations.
+"""Tests of dpocc.metrics against independent slow implementations.
 
 The image-similarity reference below follows the definition cell by cell: discretize with
 float64 comparisons, then for every class cell of one grid take the brute-force minimum of

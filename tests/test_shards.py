@@ -96,7 +96,7 @@ def test_windows_by_hand():
     assert train_windows(cells, length=4, stride=1, min_run=6) == []
     assert train_windows([1] * 20, length=20, stride=1, min_run=20) == [0]
     assert eval_windows(20, 4, 4) == [0, 4, 8, 12, 16]
-    assert eval_windows(199, 20, 20) == list(range(0, 180, 20))  # 9 windows, as in SPEC §4
+    assert eval_windows(199, 20, 20) == list(range(0, 180, 20))  # 9 windows, like the authors' code
     assert eval_windows(10, 4, 1) == list(range(7))
     assert eval_windows(3, 4, 1) == []
 

@@ -1,4 +1,4 @@
-"""Temporal fusion: warp, discount, Dempster combination (SPEC sections 2 and 3.6)."""
+"""Temporal fusion: warp, discount, Dempster combination (docs/decisions.md, "Temporal fusion")."""
 
 from __future__ import annotations
 
@@ -93,7 +93,8 @@ def test_constant_measurement_converges_to_the_steady_state():
     np.testing.assert_allclose(first, meas)  # the vacuous prior leaves the measurement as is
     for _ in range(60):
         post = filt.update(meas, np.eye(4))
-    # SPEC section 2: m = 0.95 + 0.045 m at the fixed point, m = 0.95 / 0.955.
+    # docs/decisions.md, "Information aging": m = 0.95 + 0.045 m at the fixed point,
+    # m = 0.95 / 0.955.
     np.testing.assert_allclose(post[0, :2], 0.95 / 0.955, atol=1e-9)
     np.testing.assert_allclose(post[1, 2:], 0.95 / 0.955, atol=1e-9)
     assert not post[1, :2].any() and not post[0, 2:].any()

@@ -16,7 +16,8 @@ from dpocc.sources.frame import Frame, range_image_to_points
 def test_paper_grid_cell_centres():
     g = GridSpec()
     assert g.shape == (128, 128)
-    # SPEC section 1: centre of index i at -21.1667 + i/3 m, ego at the centre.
+    # docs/decisions.md, "Vehicle frame and cell indexing": centre of index i at -21.1667 + i/3 m,
+    # ego at the centre.
     np.testing.assert_allclose(g.x_centers()[:3], [-21.1667, -20.8333, -20.5], atol=1e-4)
     np.testing.assert_allclose(g.x_centers(), -21.1667 + np.arange(128) / 3, atol=1e-4)
     assert g.x_min == pytest.approx(-21.3333, abs=1e-4)

@@ -1,4 +1,4 @@
-"""Ring-wise region-growing ground segmentation (SPEC section 3, step 4)."""
+"""Ring-wise region-growing ground segmentation (docs/decisions.md, "Ground segmentation")."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ SENSOR = np.array([1.43, 0.0])
 
 
 def reference_ground(xyz, grid, sensor_xy, s=0.12, seed=0.0):
-    """Cell-by-cell pure-Python version of the algorithm, written from the SPEC text."""
+    """Cell-by-cell pure-Python version of the algorithm, written from docs/decisions.md."""
     cells: dict[tuple[int, int], list[float]] = {}
     res = grid.resolution
     for x, y, z in xyz:
@@ -157,7 +157,7 @@ def test_kerb_higher_than_s_needs_max_step():
     xyz = np.concatenate([pts, roof])
     walk = xyz[:, 1] > 2.4
     spec = GroundSegmenter(g, SENSOR).segment(xyz).is_ground
-    assert not spec[walk].any()  # SPEC's single s = 0.12 m: the kerb stops the growth
+    assert not spec[walk].any()  # the released code's single s = 0.12 m: the kerb stops the growth
     climb = GroundSegmenter(g, SENSOR, GroundConfig(max_step=0.2)).segment(xyz).is_ground
     assert climb[walk].mean() > 0.95
     assert not climb[len(pts) :].any()  # the flat roof 1.5 m up is still an obstacle

@@ -1,4 +1,4 @@
-"""Measurement grids from rays (SPEC section 3, step 5)."""
+"""Measurement grids from rays (docs/decisions.md, "Free space")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""Moving-object classification and dynamic points (SPEC section 3, steps 2-3)."""
+"""Moving-object classification and dynamic points.
+
+The rules: docs/decisions.md, "Moving objects" and "Dynamic points and mask".
+"""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ from dpocc.models import MIM, DoubleProng, Forecaster, PredNet, PredRNNpp
 
 CONF = Path(__file__).resolve().parents[2] / "conf" / "model"
 
-# paper table (SPEC section 7): parameters x 1e6
+# paper, Table I: parameters x 1e6
 PAPER = {"double_prong": 1.8, "prednet": 1.2, "predrnnpp": 1.8, "mim": 6.8}
 EXACT = {"double_prong": 1_878_716, "prednet": 1_232_158, "predrnnpp": 1_632_546, "mim": 6_873_570}
 # The configs' option variant=paper (the printed equations of PredRNN++ and MIM).
@@ -74,7 +74,7 @@ def test_counts_follow_from_the_layer_formulas():
 
 
 def test_prednet_alternative_size_of_the_spec():
-    assert _count(PredNet((2, 64, 64))) == 1_187_806  # SPEC section 5's other option
+    assert _count(PredNet((2, 64, 64))) == 1_187_806  # the other size near 1.2M
     assert _count(PredNet((2, 48, 96))) == 1_603_198
 
 

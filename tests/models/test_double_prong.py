@@ -14,7 +14,10 @@ def _count(module):
 
 
 def _prednet_params(stack, k=3):
-    """PredNet parameter count from SPEC section 5's layer structure, counted independently."""
+    """PredNet parameter count from the layer structure, counted independently.
+
+    The structure is that of docs/decisions.md, "PredNet semantics".
+    """
     n, total = len(stack), 0
     for layer, s in enumerate(stack):
         c_in = 2 * s + s + (stack[layer + 1] if layer < n - 1 else 0)
