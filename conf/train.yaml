@@ -1,9 +1,13 @@
 # Training entry point: python -m dpocc.train [group=option ...] [key=value ...]
-# Groups: data, model, stage, loss, trainer, logger, callbacks, experiment, debug.
+# Groups: data, model, size, stage, loss, trainer, logger, callbacks, experiment, debug.
 defaults:
   - _self_
   - data: shards
   - model: double_prong
+  # The networks' widths: paper (the default, conf/model/*.yaml as they are), demo or tiny; the
+  # widths of each network at each size are conf/model_size/<size>/<model>.yaml.
+  - size: paper
+  - model_size@model: ${size}/${model}
   - stage: one_step
   - loss: paper
   - trainer: cpu

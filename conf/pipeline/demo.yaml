@@ -15,20 +15,21 @@ generate:
 extra_generate: []
 train:
   - experiment=demo
+  # Narrower networks than the paper's, same architectures and code paths
+  # (conf/model_size/demo/): 212,156 / 135,546 / 38,282 / 120,526 parameters for the double
+  # prong, MIM, PredRNN++ and PredNet on the 32 x 32 grid, against the paper's 1.9M / 6.9M /
+  # 1.6M / 1.2M (README), too slow to train in minutes on 2 CPU cores.
+  - size=demo
   - test_after_fit=false           # the pipeline's evaluation step scores the test split
 models: [double_prong, mim, predrnnpp, prednet]
 # Scored on the same test windows by the same metrics, into <out>/baselines/<name>/
 # (docs/baselines.md); rows of Table I and dashed curves of Figure 4.
 baselines: [persistence, ego_persistence, vacuous]
-# Narrower networks than the paper's (same architectures and code paths): the paper sizes are
-# 1.9M / 6.9M / 1.6M / 1.2M parameters (README), too slow to train in minutes on 2 CPU cores.
 # Steps per stage: 60 (2 epochs of 120 windows, batch 4) for the PredNets; the recurrent
 # baselines cost 1.2-1.7x more per step than the double prong here and get 24
 # (experiments/demo/README.md).
 model_overrides:
-  double_prong: ["model.static_stack_sizes=[2,16,32]", "model.dynamic_stack_sizes=[2,16]"]
-  mim: [model.hidden_channels=8, model.height=null, model.width=null, data.samples_per_epoch=48]
-  predrnnpp: [model.hidden_channels=8, model.kernel_size=3, data.samples_per_epoch=48]
-  prednet: ["model.stack_sizes=[2,16,24]"]
+  mim: [data.samples_per_epoch=48]
+  predrnnpp: [data.samples_per_epoch=48]
 report:
   sequences: [0, 3]

@@ -1,0 +1,4 @@
+# @package model
+# size=demo of the double prong (paper: static (2, 48, 96), dynamic (2, 48)).
+static_stack_sizes: [2, 16, 32]
+dynamic_stack_sizes: [2, 16]

@@ -1,0 +1,2 @@
+# @package model
+# size=paper: the widths of conf/model/predrnnpp.yaml, unchanged.
