@@ -33,6 +33,25 @@ dataset:
   test: {stride: null}
 
 hydra:
+  help:  # --help: this entry point's own groups (dpocc/cli.py), then the config
+    app_name: dpocc-generate
+    header: |-
+      dpocc-generate (python -m dpocc.generate): eOGM shards from a LiDAR source.
+      python -m dpocc.generate [group=option ...] [key=value ...]
+    template: |-
+      ${hydra.help.header}
+
+      == Configuration groups ==
+      Compose the configuration from these groups (group=option)
+
+      ${dpocc.groups:generate}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   run:
     dir: outputs/generate/${now:%Y-%m-%d_%H-%M-%S}
   job:

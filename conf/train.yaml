@@ -33,6 +33,26 @@ test_after_fit: true
 figure_every_n_epochs: 5
 
 hydra:
+  help:  # --help: this entry point's own groups (dpocc/cli.py), then the config
+    app_name: dpocc-train
+    header: |-
+      dpocc-train (python -m dpocc.train): train one network in one stage.
+      python -m dpocc.train [group=option ...] [key=value ...]; -m for a sweep, e.g.
+      python -m dpocc.train -m model=double_prong,prednet size=tiny loss.alpha=1,10
+    template: |-
+      ${hydra.help.header}
+
+      == Configuration groups ==
+      Compose the configuration from these groups (group=option)
+
+      ${dpocc.groups:train}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   run:
     dir: runs/${hydra:runtime.choices.model}/${stage.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

@@ -357,7 +357,9 @@ def _hydra_entry(cfg: Any) -> None:
 def _hydra_main() -> None:
     import hydra
 
-    hydra.main(version_base="1.3", config_path="../conf", config_name="generate")(_hydra_entry)()
+    from dpocc.cli import CONF_PATH
+
+    hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="generate")(_hydra_entry)()
 
 
 if __name__ == "__main__":

@@ -201,7 +201,8 @@ class Pipeline:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m dpocc.pipeline", description=__doc__.split("\n")[0])
-    p.add_argument("preset", help="conf/pipeline/<preset>.yaml, e.g. demo or paper")
+    presets = ", ".join(sorted(path.stem for path in CONF_DIR.glob("*.yaml")))
+    p.add_argument("preset", help=f"a preset of conf/pipeline/ ({presets}) or a YAML path")
     p.add_argument("overrides", nargs="*", help="preset changes, e.g. out=outputs/x")
     args = p.parse_args(argv)
     Pipeline(args.preset, args.overrides).run()

@@ -25,6 +25,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from dpocc.cli import CONF_PATH
 from dpocc.data import OccupancyDataModule
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import ShardError, load_manifest
@@ -238,7 +239,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     return summary
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="train")
 def main(cfg: DictConfig) -> float | None:
     """Hydra entry point; returns the validation MSE (for sweepers)."""
     summary = train(cfg)
