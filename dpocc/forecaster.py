@@ -306,18 +306,25 @@ class OccupancyForecaster(L.LightningModule):
     def _log_figure(self) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        from dpocc.report import figure3
-
         writer = getattr(self.logger, "experiment", None)
         if self._figure_batch is None or not isinstance(writer, SummaryWriter):
             return
-        true = self._figure_batch["masses"][0, self.first_target :]
-        fig = figure3(
-            self._figure_batch["masses"][0, : self.first_target],
-            true,
-            {type(self.net).__name__: self._figure_pred[0]},
-        )
+        fig = self.validation_figure()
         writer.add_figure("val/prediction", fig, global_step=self.global_step, close=True)
+
+    def validation_figure(self) -> Any:
+        """Figure 3's strip of the fixed validation window and the latest prediction of it; in
+        stage 1 (teacher forcing) its columns say that each frame is a one-step prediction."""
+        from dpocc.report import DISPLAY_NAMES, figure3
+
+        name = type(self.net).__name__
+        masses = self._figure_batch["masses"][0]
+        return figure3(
+            masses[: self.first_target],
+            masses[self.first_target :],
+            {DISPLAY_NAMES.get(name, name): self._figure_pred[0]},
+            one_step=self.extrap_start is None,
+        )
 
     # ---------------------------------------------------------------- optimizer
     def configure_optimizers(self) -> torch.optim.Optimizer:

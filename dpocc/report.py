@@ -9,10 +9,14 @@ Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. 
 
 - ``table1.md`` and ``table1.csv``: model, parameters, MSE x1e-2, dynamic MSE x1e-3, IS, each
   mean +- standard error over the predicted steps (SPEC section 7), beside the paper's values;
-- ``figure4.png``: MSE, dynamic MSE and IS against prediction time, one curve per model;
+- ``figure4.png``: MSE, dynamic MSE and IS against prediction time, one curve per model, the
+  legend beside the panels;
 - ``figure3_seq<i>.png``: qualitative strips of chosen test windows (inputs, ground truth and each
-  model at 0.1, 0.5, 1.0 and 1.5 s) in the paper's colours (occupied red, occluded green, free
-  blue), and ``sequence.gif``, one window animated;
+  model at 0.1, 0.5, 1.0 and 1.5 s) in the paper's colours (occupied red, unknown green, free
+  blue) with a key to them, and ``sequence.gif``, one window animated;
+
+Runs are named by their network, the overrides that tell them apart and their training stage
+(``PredNet, alpha=10, stage 1``; :mod:`dpocc.labels`), in the table and in every figure.
 - ``tb/``: the same figures and table in TensorBoard.
 """
 
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +39,7 @@ import torch
 
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
+from dpocc.labels import describe_run, run_labels, wrap_label
 from dpocc.viz import eogm_to_rgb
 
 __all__ = [
@@ -99,8 +105,10 @@ def load_results(
         split: ``test`` or ``val``.
         baselines: baseline result directories (``<split>_metrics.json``).
 
-    Each result gains a ``label``: the model's display name, with the run directory's name added
-    when two runs share a model, and ``baseline``: whether it is a baseline.
+    Each result gains a ``label`` and ``baseline`` (whether it is a baseline). A network's label
+    is its display name, the overrides that tell its run apart from the other networks' and its
+    training stage, e.g. ``PredNet, alpha=10, stage 2`` (:func:`dpocc.labels.run_labels`); a
+    baseline's is its name, with its directory's name when two baselines share one.
     """
     results = []
     for run, is_baseline in [*((r, False) for r in runs), *((b, True) for b in baselines)]:
@@ -113,13 +121,16 @@ def load_results(
                 f"{path}: model {res.get('model')!r} is not a baseline ({', '.join(BASELINES)})"
             )
         results.append(res)
-    models = [r["model"] for r in results]
-    for r in results:
-        name = BASELINE_NAMES[r["model"]] if r["baseline"] else DISPLAY_NAMES.get(r["model"])
-        name = name or r["model"]
-        r["label"] = (
-            name if models.count(r["model"]) == 1 else f"{name} ({Path(r['run_dir']).name})"
-        )
+    networks = [r for r in results if not r["baseline"]]
+    descriptions = [
+        describe_run(r["run_dir"], DISPLAY_NAMES.get(r["model"]) or r["model"]) for r in networks
+    ]
+    for r, label in zip(networks, run_labels(descriptions), strict=True):
+        r["label"] = label
+    bases = [r for r in results if r["baseline"]]
+    names = [BASELINE_NAMES[r["model"]] for r in bases]
+    for r, name in zip(bases, names, strict=True):
+        r["label"] = name if names.count(name) == 1 else f"{name} ({Path(r['run_dir']).name})"
     rank = {m: i for i, m in enumerate(ORDER)}
     base_rank = {m: i for i, m in enumerate(BASELINES)}
 
@@ -191,10 +202,25 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
     return md
 
 
+LEGEND_WIDTH = 26  # characters per line of a Figure 4 legend entry
+ROW_LABEL_WIDTH = 18  # characters per line of a Figure 3 row label (written across)
+
+
+def _text_inches(chars: int, fontsize: float) -> float:
+    """About the width of ``chars`` characters of DejaVu Sans at ``fontsize`` points."""
+    return chars * 0.62 * fontsize / 72
+
+
 def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
     """MSE, dynamic MSE and IS against prediction time, one curve (+- SE band) per model;
-    baselines are dashed grey curves."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    baselines are dashed grey curves. The legend stands right of the panels, never over a
+    curve; long labels wrap and the figure grows to fit them."""
+    legend_labels = [wrap_label(r["label"], LEGEND_WIDTH) for r in results]
+    lines = sum(label.count("\n") + 1 for label in legend_labels)
+    longest = max((len(x) for label in legend_labels for x in label.splitlines()), default=0)
+    width = 12.0 + _text_inches(longest, 8) + 0.8
+    height = max(3.8, 0.19 * lines + 0.9)
+    fig, axes = plt.subplots(1, 3, figsize=(width, height), layout="constrained")
     panels = (("mse", "MSE", 1.0), ("dynamic_mse", "dynamic MSE", 1.0), ("is", "IS", 1.0))
     for ax, (key, title, scale) in zip(axes, panels, strict=True):
         for r in results:
@@ -213,9 +239,19 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
             ax.set_yscale("log")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    fig.legend(
+        axes[0].get_lines(), legend_labels, loc="outside right upper", fontsize=8, frameon=False
+    )
     fig.savefig(path, dpi=130)
     return fig
+
+
+# What the colours of Figure 3 mean (dpocc.viz.eogm_to_rgb): RGB = (m(O), m(Θ), m(F)).
+COLOUR_KEY = (
+    ((1.0, 0.0, 0.0), "occupied, m(O)"),
+    ((0.0, 1.0, 0.0), "unknown (occluded or unseen), m(Θ)"),
+    ((0.0, 0.0, 1.0), "free, m(F)"),
+)
 
 
 def _load_module(run_dir: str, extrap_start: int) -> Any:
@@ -235,31 +271,44 @@ def figure3(
     path: Path | None = None,
     step_seconds: float = 0.1,
     times: Sequence[float] = FIGURE3_TIMES,
+    one_step: bool = False,
 ) -> plt.Figure:
-    """Qualitative strip of one window.
+    """Qualitative strip of one window, with a key to the colours under it.
 
     Args:
         inputs: input masses ``(T_in, 2, H, W)``.
         truth: true masses of the predicted frames ``(T_out, 2, H, W)``.
-        predictions: label -> predicted masses ``(T_out, 2, H, W)``.
+        predictions: label -> predicted masses ``(T_out, 2, H, W)``; the labels are the row
+            names, wrapped to lines of :data:`ROW_LABEL_WIDTH` characters (the figure grows to
+            fit them).
         times: prediction times to show, seconds after the last input.
+        one_step: the predictions are one-step (teacher forcing, stage 1): each frame from the
+            true frames before it, so columns are frame times, not horizons.
     """
+    from matplotlib.patches import Patch
+
     steps = [round(t / step_seconds) - 1 for t in times]
     steps = [s for s in steps if 0 <= s < len(truth)]
     cols = max(len(inputs), len(steps))
-    rows = [
-        (
-            "inputs",
-            [eogm_to_rgb(m) for m in inputs],
-            [f"t={i - len(inputs) + 1}" for i in range(len(inputs))],
-        )
-    ]
-    labels = [f"+{(s + 1) * step_seconds:.1f} s" for s in steps]
+    if one_step:  # frame times from the first frame
+        input_titles = [f"t={i * step_seconds:.1f} s" for i in range(len(inputs))]
+    else:  # frames before the last input
+        input_titles = [f"t={i - len(inputs) + 1}" for i in range(len(inputs))]
+    rows = [("inputs", [eogm_to_rgb(m) for m in inputs], input_titles)]
+    if one_step:  # frame times; each prediction made from the true frames before its frame
+        labels = [f"t={(s + len(inputs)) * step_seconds:.1f} s" for s in steps]
+        pred_labels = [f"{label}\n1 step ahead" for label in labels]
+    else:  # horizons after the last input
+        labels = pred_labels = [f"+{(s + 1) * step_seconds:.1f} s" for s in steps]
     rows.append(("ground truth", [eogm_to_rgb(truth[s]) for s in steps], labels))
     for name, pred in predictions.items():
-        rows.append((name, [eogm_to_rgb(pred[s]) for s in steps], labels))
-    fig, axes = plt.subplots(len(rows), cols, figsize=(1.9 * cols, 1.9 * len(rows)), squeeze=False)
-    for i, (name, images, titles) in enumerate(rows):
+        rows.append((name, [eogm_to_rgb(pred[s]) for s in steps], pred_labels))
+    names = [wrap_label(name, ROW_LABEL_WIDTH) for name, _, _ in rows]
+    longest = max(len(line) for name in names for line in name.splitlines())
+    # the row names are written across, left of the rows: the figure grows by the longest line
+    size = (1.9 * cols + _text_inches(longest, 9) + 0.4, 1.9 * len(rows) + 1.1 + 0.4 * one_step)
+    fig, axes = plt.subplots(len(rows), cols, figsize=size, squeeze=False, layout="constrained")
+    for i, (_, images, titles) in enumerate(rows):
         for j in range(cols):
             ax = axes[i, j]
             ax.set_xticks([])
@@ -269,8 +318,22 @@ def figure3(
                 ax.set_title(titles[j], fontsize=8)
             else:
                 ax.axis("off")
-        axes[i, 0].set_ylabel(name, fontsize=9)
-    fig.tight_layout()
+        axes[i, 0].set_ylabel(names[i], fontsize=9, rotation=0, ha="right", va="center")
+    # the key in one row when it fits the figure's width, else one entry a line
+    key_width = sum(_text_inches(len(text), 8) + 0.6 for _, text in COLOUR_KEY)
+    fig.legend(
+        handles=[Patch(facecolor=c, edgecolor="0.3", label=text) for c, text in COLOUR_KEY],
+        loc="outside lower center",
+        ncol=len(COLOUR_KEY) if key_width <= size[0] else 1,
+        fontsize=8,
+        frameon=False,
+        title="colour = mix of the three masses",
+        title_fontsize=8,
+    )
+    if one_step:
+        title = "one-step predictions (stage 1): each frame from the true frames before it"
+        chars = int(size[0] / _text_inches(1, 9)) - 2
+        fig.suptitle("\n".join(textwrap.wrap(title, chars)), fontsize=9)
     if path is not None:
         fig.savefig(path, dpi=130)
     return fig

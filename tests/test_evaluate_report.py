@@ -240,14 +240,14 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
     report_main([str(prednet), "--baselines", *map(str, bases), "--out", str(out)])
     table = (out / "table1.md").read_text().strip().splitlines()
     assert [line.split(" | ")[0] for line in table[2:]] == [
-        "| PredNet",
+        "| PredNet, stage 2",  # the run's training stage is part of its label
         "| Persistence",
         "| Ego persistence",
         "| Vacuous",
     ]
     assert all(line.split(" | ")[1] == "0" for line in table[3:])
     written = build_report([prednet], tmp_path / "r2", baselines=bases, sequences=[1])
-    assert written["rows"] == ["PredNet", "Persistence", "Ego persistence", "Vacuous"]
+    assert written["rows"] == ["PredNet, stage 2", "Persistence", "Ego persistence", "Vacuous"]
     assert Path(written["figure3"][0]).stat().st_size > 10_000
     # Only baselines: the dataset must be named.
     with pytest.raises(ValueError, match="needs --data-root"):
