@@ -339,6 +339,19 @@ def figure3(
     return fig
 
 
+GIF_MIN_TILE_PX = 112  # narrowest tile of the GIF, so that names wrap into readable lines
+
+
+def _fit_lines(text: str, width_px: float, font: Any) -> list[str]:
+    """``text`` wrapped (:func:`dpocc.labels.wrap_label`) into lines no wider than
+    ``width_px`` pixels in ``font``."""
+    for chars in range(len(text), 3, -1):
+        lines = wrap_label(text, chars).splitlines()
+        if all(font.getlength(line) <= width_px for line in lines):
+            return lines
+    return wrap_label(text, 3).splitlines()
+
+
 def write_gif(
     inputs: torch.Tensor,
     truth: torch.Tensor,
@@ -346,11 +359,22 @@ def write_gif(
     path: Path,
     scale: int = 3,
     frame_ms: int = 200,
-) -> None:
-    """Animate one window: ground truth beside each model, inputs first, then predictions."""
-    from PIL import Image, ImageDraw
+    step_seconds: float = 0.1,
+) -> list[list[str]]:
+    """Animate one window: ground truth beside each model, inputs first, then predictions.
 
-    names = ["ground truth", *predictions]
+    Each tile's name is wrapped to the tile's width above it (the header grows with the
+    longest), the frame's time on a line of its own. Returns the name lines of each tile.
+    """
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.load_default()
+    h, w = inputs.shape[-2:]
+    scale = max(scale, -(-GIF_MIN_TILE_PX // w))
+    tile, gap = w * scale, 6
+    names = [_fit_lines(n, tile - 2, font) for n in ["ground truth", *predictions]]
+    line_h = int(font.getbbox("Ag")[3]) + 3
+    top = line_h * (1 + max(len(lines) for lines in names)) + 4
     frames = []
     seq_true = torch.cat([inputs, truth])
     for t in range(len(seq_true)):
@@ -359,19 +383,22 @@ def write_gif(
             k = t - len(inputs)
             tiles.append(eogm_to_rgb(pred[k]) if k >= 0 else eogm_to_rgb(inputs[t]))
         tiles = [np.flipud(np.asarray(x)) for x in tiles]
-        h, w = tiles[0].shape[:2]
-        canvas = np.ones((h * scale + 16, len(tiles) * (w * scale + 4), 3), dtype=np.uint8) * 255
-        for i, tile in enumerate(tiles):
-            img = (np.clip(tile, 0, 1) * 255).astype(np.uint8).repeat(scale, 0).repeat(scale, 1)
-            x0 = i * (w * scale + 4)
-            canvas[16:, x0 : x0 + w * scale] = img
+        canvas = np.full((h * scale + top, len(tiles) * (tile + gap), 3), 255, dtype=np.uint8)
+        for i, image in enumerate(tiles):
+            img = (np.clip(image, 0, 1) * 255).astype(np.uint8).repeat(scale, 0).repeat(scale, 1)
+            canvas[top:, i * (tile + gap) : i * (tile + gap) + tile] = img
         im = Image.fromarray(canvas)
         draw = ImageDraw.Draw(im)
-        phase = "input" if t < len(inputs) else f"+{(t - len(inputs) + 1) * 0.1:.1f} s"
-        for i, name in enumerate(names):
-            draw.text((i * (w * scale + 4) + 2, 2), f"{name} {phase}", fill=(0, 0, 0))
+        k = t - len(inputs) + 1
+        phase = f"input t={k - 1}" if k <= 0 else f"prediction +{k * step_seconds:.1f} s"
+        draw.text((2, 2), phase, fill=(0, 0, 0), font=font)
+        for i, lines in enumerate(names):
+            for j, line in enumerate(lines):
+                xy = (i * (tile + gap) + 1, 2 + line_h * (j + 1))
+                draw.text(xy, line, fill=(0, 0, 0), font=font)
         frames.append(im)
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=frame_ms, loop=0)
+    return names
 
 
 def build_report(

@@ -241,3 +241,23 @@ def test_a_cross_model_sweep_at_tiny_width(toy_dataset, tmp_path):
         [describe_run(j, names[s["model"]]) for j, s in zip(jobs, summaries, strict=True)]
     )
     assert labels == ["Double-prong, stage 1", "PredNet, stage 1"]  # size=tiny: shared by both
+
+
+def test_gif_names_wrap_to_their_tiles(toy_dataset, tmp_path):
+    from PIL import Image, ImageFont
+
+    from dpocc.report import GIF_MIN_TILE_PX, write_gif
+
+    m = ShardDataset(toy_dataset, "test")[0]["masses"]
+    long = "Double-prong, dynamic_dilation=[1,2], static_stack_sizes=[2,48,96,128], stage 2"
+    preds = {"PredNet, stage 2": m[5:], long: m[5:], "Ego persistence": m[5:]}
+    names = write_gif(m[:5], m[5:], preds, tmp_path / "a.gif")
+    font = ImageFont.load_default()
+    tile = max(3 * m.shape[-1], GIF_MIN_TILE_PX)
+    assert all(font.getlength(line) <= tile for lines in names for line in lines)
+    assert names[1] == ["PredNet, stage 2"]
+    assert len(names[2]) >= 4  # the long name took several lines, the header grew for them
+    short = write_gif(m[:5], m[5:], {"PredNet": m[5:]}, tmp_path / "b.gif")
+    assert short == [["ground truth"], ["PredNet"]]
+    with Image.open(tmp_path / "a.gif") as a, Image.open(tmp_path / "b.gif") as b:
+        assert a.size[1] > b.size[1] and a.n_frames == b.n_frames == len(m)
