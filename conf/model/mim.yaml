@@ -2,7 +2,7 @@
 # paper's table): one ST-LSTM layer, then 2 MIM blocks, 32 channels, 3x3 filters, full resolution,
 # 128 x 128 grid: 6,873,570 parameters as released (+1.1%), 6,938,914 with the printed equations
 # (+2.0%); the per-pixel peephole weights of MIM-N and MIM-S (12 * 32 * 128 * 128) are most of
-# them. Demo size (hidden 12, 48 x 48): 414,710 released, 424,094 printed.
+# them. size=demo (hidden 8, on the 32 x 32 grid of make demo): 135,546 released, 139,786 printed.
 _target_: dpocc.models.MIM
 height: 128                       # SPEC section 1: grid cells; must match the data grid
 width: 128

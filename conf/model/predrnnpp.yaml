@@ -1,7 +1,7 @@
 # PredRNN++ baseline (Wang et al. 2018) reduced to 3 layers (paper section IV-B; 1.8M parameters in
 # the paper's table). 3 Causal LSTM layers of 32 channels, 5x5 filters, full resolution, GHU between
 # layers 1 and 2: 1,632,546 parameters as released (-9.3%), 1,778,594 with the printed equations
-# (-1.2%). Demo size (hidden 12, 3x3): 84,926 released, 91,310 printed.
+# (-1.2%). size=demo (hidden 8, 3x3): 38,282 released, 41,002 printed.
 _target_: dpocc.models.PredRNNpp
 n_layers: 3                       # paper: baselines reduced to 3 layers
 hidden_channels: 32               # SPEC section 5
