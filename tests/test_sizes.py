@@ -86,3 +86,9 @@ def test_unknown_size_lists_the_choices():
     with pytest.raises(Exception, match="size/huge") as err:
         _model(["size=huge"])
     assert "tiny" in str(err.value) and "demo" in str(err.value)
+
+
+@pytest.mark.parametrize(("model", "count"), [("predrnnpp", 41_002), ("mim", 139_786)])
+def test_demo_size_of_the_printed_equations(model, count):
+    """docs/models.md's counts of ``size=demo`` with ``model.variant=paper``."""
+    assert _count(_model([f"model={model}", "size=demo", "model.variant=paper"])) == count
