@@ -1,9 +1,13 @@
 # Training entry point: python -m dpocc.train [group=option ...] [key=value ...]
-# Groups: data, model, stage, loss, trainer, logger, callbacks, experiment, debug.
+# Groups: data, model, size, stage, loss, trainer, logger, callbacks, experiment, debug.
 defaults:
   - _self_
   - data: shards
   - model: double_prong
+  # The networks' widths: paper (the default, conf/model/*.yaml as they are), demo or tiny; the
+  # widths of each network at each size are conf/model_size/<size>/<model>.yaml.
+  - size: paper
+  - model_size@model: ${size}/${model}
   - stage: one_step
   - loss: paper
   - trainer: cpu
@@ -29,6 +33,26 @@ test_after_fit: true
 figure_every_n_epochs: 5
 
 hydra:
+  help:  # --help: this entry point's own groups (dpocc/cli.py), then the config
+    app_name: dpocc-train
+    header: |-
+      dpocc-train (python -m dpocc.train): train one network in one stage.
+      python -m dpocc.train [group=option ...] [key=value ...]; -m for a sweep, e.g.
+      python -m dpocc.train -m model=double_prong,prednet size=tiny loss.alpha=1,10
+    template: |-
+      ${hydra.help.header}
+
+      == Configuration groups ==
+      Compose the configuration from these groups (group=option)
+
+      ${dpocc.groups:train}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   run:
     dir: runs/${hydra:runtime.choices.model}/${stage.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
