@@ -25,6 +25,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from dpocc.cluster import ddp_refusal, launcher_config
 from dpocc.data import OccupancyDataModule
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import ShardError, load_manifest
@@ -94,11 +95,10 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
     if cfg.stage.lr is None or float(cfg.stage.lr) <= 0:
         raise ConfigError(f"stage.lr must be > 0, got {cfg.stage.lr!r}")
     if _is_multirun() and _uses_ddp(cfg.trainer):
-        raise ConfigError(
-            "DDP inside a Hydra multirun is refused: Lightning's ddp strategy re-launches the "
-            "script, so ranks could run different sweep values. Run the sweep on one device per "
-            "job (trainer=gpu) or launch each configuration as its own single run with trainer=ddp."
-        )
+        # allowed only where SLURM starts one process per device (dpocc/cluster.py)
+        refusal = ddp_refusal(cfg.trainer, launcher_config())
+        if refusal:
+            raise ConfigError(refusal)
     root = Path(str(cfg.data.root))
     if not root.is_dir():
         raise ShardError(
