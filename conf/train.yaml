@@ -27,6 +27,9 @@ ckpt_path: null
 test_after_fit: true
 # Log a predicted-vs-true OGM figure of a fixed validation window every N epochs (0: never).
 figure_every_n_epochs: 5
+# What the run returns to a sweeper (hydra/sweeper=optuna minimises it): a validation metric,
+# val/mse, val/dynamic_mse, val/dynamic_cell_mse or val/is, at the last validation epoch.
+objective: val/mse
 
 hydra:
   run:
@@ -37,4 +40,5 @@ hydra:
   job:
     config:
       override_dirname:
-        exclude_keys: [init_from, ckpt_path, data.root, run_dir, hydra.run.dir, experiment]
+        # values with a "/" would make sub-directories; the job number keeps names unique
+        exclude_keys: [init_from, ckpt_path, data.root, run_dir, hydra.run.dir, experiment, objective]

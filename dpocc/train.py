@@ -27,11 +27,19 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dpocc.cluster import ddp_refusal, launcher_config
 from dpocc.data import OccupancyDataModule
-from dpocc.forecaster import OccupancyForecaster
+from dpocc.forecaster import METRIC_NAMES, OccupancyForecaster
 from dpocc.shards import ShardError, load_manifest
 from dpocc.threads import ThreadTunerCallback, configure_threads
 
-__all__ = ["ConfigError", "build", "load_init_weights", "main", "train", "validate_config"]
+__all__ = [
+    "ConfigError",
+    "build",
+    "load_init_weights",
+    "main",
+    "objective_value",
+    "train",
+    "validate_config",
+]
 
 
 class ConfigError(ValueError):
@@ -99,6 +107,7 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
         refusal = ddp_refusal(cfg.trainer, launcher_config())
         if refusal:
             raise ConfigError(refusal)
+    _objective_metric(cfg.get("objective", DEFAULT_OBJECTIVE))
     root = Path(str(cfg.data.root))
     if not root.is_dir():
         raise ShardError(
@@ -238,12 +247,30 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     return summary
 
 
+DEFAULT_OBJECTIVE = "val/mse"
+
+
+def _objective_metric(objective: Any) -> str:
+    """The metric name of ``objective`` (``val/<metric>``, what sweepers optimise)."""
+    split, _, name = str(objective).partition("/")
+    if split != "val" or name not in METRIC_NAMES:
+        allowed = ", ".join(f"val/{m}" for m in METRIC_NAMES)
+        raise ConfigError(f"objective must be one of {allowed}, got {objective!r}")
+    return name
+
+
+def objective_value(summary: dict[str, Any], objective: str = DEFAULT_OBJECTIVE) -> float | None:
+    """The mean of the validation metric ``objective`` names in a run's summary (its last
+    validation epoch), or None when the run never validated."""
+    return summary.get("val", {}).get(_objective_metric(objective), {}).get("mean")
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    """Hydra entry point; returns the validation MSE (for sweepers)."""
+    """Hydra entry point; returns the validation metric that ``objective`` names (for
+    sweepers: ``hydra/sweeper=optuna`` minimises it)."""
     summary = train(cfg)
-    val = summary.get("val", {}).get("mse", {})
-    return val.get("mean")
+    return objective_value(summary, cfg.get("objective", DEFAULT_OBJECTIVE))
 
 
 if __name__ == "__main__":
