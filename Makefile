@@ -31,6 +31,8 @@ $(PY):
 $(SPEC_FILE): FORCE | $(PY)
 	@[ "$$(cat $@ 2>/dev/null)" = "$(TORCH_SPEC)" ] || echo "$(TORCH_SPEC)" > $@
 
+# .[dev] includes the cluster and search extras (pure-Python wheels; torch stays as installed
+# first): the default test suite covers them.
 $(STAMP): pyproject.toml $(SPEC_FILE) | $(PY)
 	$(PIP) install "$(TORCH_SPEC)"
 	$(PIP) install -e '.[dev]'
