@@ -231,3 +231,55 @@ def test_two_job_sweep_through_submitit_local(toy_dataset, tmp_path):
     assert len(pids) == 2, pids  # one process per job
     results = list((sweep / ".submitit").glob("*/*_result.pkl"))
     assert len(results) == 2, results
+
+
+@pytest.mark.slow
+def test_ddp_sweep_through_the_slurm_launcher_on_a_stand_in_for_slurm(toy_dataset, tmp_path):
+    """The real hydra/launcher=slurm path end to end, with sbatch, srun and sacct replaced by
+    tests/fakeslurm.py: two jobs (a job array), each srun-started as two tasks that Lightning
+    ranks from SLURM's variables into one DDP group (CPU, gloo)."""
+    import os
+    import subprocess
+    import sys
+
+    import fakeslurm
+
+    fakeslurm.install(tmp_path / "bin", tmp_path / "slurm")
+    sweep = tmp_path / "sweep"
+    env = {
+        **os.environ,
+        "PATH": f"{tmp_path / 'bin'}{os.pathsep}{os.environ['PATH']}",
+        "FAKE_SLURM_DIR": str(tmp_path / "slurm"),
+        "PYTHONWARNINGS": "ignore",
+    }
+    args = [
+        "-m",
+        "hydra/launcher=slurm",
+        "hydra.launcher.gpus_per_node=2",  # so 2 tasks per node
+        "hydra.launcher.array_parallelism=1",  # one job at a time on this small machine
+        *DDP_CPU,
+        "loss.alpha=1,10",
+        "model=prednet",
+        f"data.root={toy_dataset}",
+        *SMALL["prednet"],
+        *FAST,
+        f"hydra.sweep.dir={sweep}",
+    ]
+    res = subprocess.run(
+        [sys.executable, "-m", "dpocc.train", *args],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    runs = sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert [json.loads((r / "metrics.json").read_text())["alpha"] for r in runs] == [1.0, 10.0]
+    jobs = sorted((sweep / ".submitit").glob("*_[0-9]"))
+    assert len(jobs) == 2, jobs
+    for job in jobs:
+        assert len(list(job.glob("*_result.pkl"))) == 2  # two srun tasks per job
+        logs = "".join(f.read_text() for f in job.glob("*_log.err"))
+        assert "GLOBAL_RANK: 1, MEMBER: 2/2" in logs, logs[-3000:]
+        assert "Starting with 2 processes" in logs
