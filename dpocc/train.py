@@ -31,14 +31,23 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dpocc.cli import CONF_PATH
+from dpocc.cluster import ddp_refusal, launcher_config
 from dpocc.data import OccupancyDataModule
 from dpocc.errors import ConfigError, one_line_errors
-from dpocc.forecaster import OccupancyForecaster
+from dpocc.forecaster import METRIC_NAMES, OccupancyForecaster
 from dpocc.guards import FiniteWeightsGuard
 from dpocc.shards import ShardError, empty_splits, load_manifest
 from dpocc.threads import ThreadTunerCallback, configure_threads
 
-__all__ = ["ConfigError", "build", "load_init_weights", "main", "train", "validate_config"]
+__all__ = [
+    "ConfigError",
+    "build",
+    "load_init_weights",
+    "main",
+    "objective_value",
+    "train",
+    "validate_config",
+]
 
 
 def _is_multirun() -> bool:
@@ -98,11 +107,11 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
     if cfg.stage.lr is None or float(cfg.stage.lr) <= 0:
         raise ConfigError(f"stage.lr must be > 0, got {cfg.stage.lr!r}")
     if _is_multirun() and _uses_ddp(cfg.trainer):
-        raise ConfigError(
-            "DDP inside a Hydra multirun is refused: Lightning's ddp strategy re-launches the "
-            "script, so ranks could run different sweep values. Run the sweep on one device per "
-            "job (trainer=gpu) or launch each configuration as its own single run with trainer=ddp."
-        )
+        # allowed only where SLURM starts one process per device (dpocc/cluster.py)
+        refusal = ddp_refusal(cfg.trainer, launcher_config())
+        if refusal:
+            raise ConfigError(refusal)
+    _objective_metric(cfg.get("objective", DEFAULT_OBJECTIVE))
     root = Path(str(cfg.data.root))
     if not root.is_dir():
         raise ShardError(
@@ -270,16 +279,34 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     return summary
 
 
+DEFAULT_OBJECTIVE = "val/mse"
+
+
+def _objective_metric(objective: Any) -> str:
+    """The metric name of ``objective`` (``val/<metric>``, what sweepers optimise)."""
+    split, _, name = str(objective).partition("/")
+    if split != "val" or name not in METRIC_NAMES:
+        allowed = ", ".join(f"val/{m}" for m in METRIC_NAMES)
+        raise ConfigError(f"objective must be one of {allowed}, got {objective!r}")
+    return name
+
+
+def objective_value(summary: dict[str, Any], objective: str = DEFAULT_OBJECTIVE) -> float | None:
+    """The mean of the validation metric ``objective`` names in a run's summary (its last
+    validation epoch), or None when the run never validated."""
+    return summary.get("val", {}).get(_objective_metric(objective), {}).get("mean")
+
+
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    """Hydra entry point; returns the validation MSE (for sweepers)."""
+    """Hydra entry point; returns the validation metric that ``objective`` names (for
+    sweepers: ``hydra/sweeper=optuna`` minimises it)."""
     job = None
     if _is_multirun():
         job = f"job {HydraConfig.get().job.num} ({HydraConfig.get().job.override_dirname})"
     with one_line_errors("dpocc.train", job):
         summary = train(cfg)
-    val = summary.get("val", {}).get("mse", {})
-    return val.get("mean")
+        return objective_value(summary, cfg.get("objective", DEFAULT_OBJECTIVE))
 
 
 if __name__ == "__main__":
