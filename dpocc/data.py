@@ -6,8 +6,10 @@ Each item is one window of ``T`` consecutive frames::
      "poses": (T, 4, 4) float64 world_from_vehicle (m), "segment": str, "start": int}
 
 Training draws ``samples_per_epoch`` windows per epoch (the paper: 2000, SPEC section 6) from the
-training windows with :class:`EpochSampler`, whose order depends only on ``(seed, epoch)``: a run
-resumed from a checkpoint sees the same windows as an uninterrupted one. Under DDP every sampler
+training windows with :class:`EpochSampler`, whose order depends only on ``(seed, epoch)``. The
+training loader (:class:`ResumableLoader`) saves its position within the epoch in every checkpoint,
+so a run resumed from a checkpoint written mid-epoch draws the rest of that epoch's windows, not
+its first ones again, and sees the same windows as an uninterrupted run. Under DDP every sampler
 hands each rank its own share itself (the Trainer runs with ``use_distributed_sampler=False``).
 """
 
@@ -24,7 +26,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from dpocc.shards import ShardDataset, ShardError, load_manifest
 
-__all__ = ["EpochSampler", "OccupancyDataModule", "ShardedSequentialSampler"]
+__all__ = ["EpochSampler", "OccupancyDataModule", "ResumableLoader", "ShardedSequentialSampler"]
 
 
 def _rank_world() -> tuple[int, int]:
@@ -50,6 +52,7 @@ class EpochSampler(Sampler[int]):
         self.samples_per_epoch = samples_per_epoch
         self.seed = seed
         self.epoch = 0
+        self.skip = 0  # indices of this rank's list left out at the start of the next iteration
 
     def set_epoch(self, epoch: int) -> None:
         """Called by Lightning at the start of each epoch."""
@@ -66,7 +69,8 @@ class EpochSampler(Sampler[int]):
         idx = self._epoch_indices()
         total = math.ceil(len(idx) / world) * world
         idx = torch.cat([idx, idx[: total - len(idx)]])
-        return iter(idx[rank::world].tolist())
+        skip, self.skip = self.skip, 0
+        return iter(idx[rank::world][skip:].tolist())
 
     def __len__(self) -> int:
         _, world = _rank_world()
@@ -94,6 +98,44 @@ class ShardedSequentialSampler(Sampler[int]):
     def __len__(self) -> int:
         lo, hi = self._bounds()
         return hi - lo
+
+
+class ResumableLoader(DataLoader):
+    """The training DataLoader; Lightning saves its :meth:`state_dict` (the epoch and the batches
+    handed out in it) in every checkpoint and loads it back on resume.
+
+    Iteration starts lazily, at the first batch asked for: by then Lightning has called
+    :meth:`EpochSampler.set_epoch`, so worker processes never prefetch another epoch's windows.
+    After :meth:`load_state_dict` the first iteration of the saved epoch leaves out the batches
+    that epoch had already handed out.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if not isinstance(self.sampler, EpochSampler) or self.batch_size is None:
+            raise TypeError("ResumableLoader needs an EpochSampler and a batch_size")
+        self._epoch = 0
+        self._batches = 0  # batches handed out in epoch self._epoch
+        self._resume: tuple[int, int] | None = None  # (epoch, batches) to skip, from a checkpoint
+
+    def __iter__(self) -> Iterator[Any]:
+        sampler: EpochSampler = self.sampler  # type: ignore[assignment]
+        self._epoch, self._batches = sampler.epoch, 0
+        if self._resume is not None:
+            epoch, batches = self._resume
+            self._resume = None
+            if epoch == sampler.epoch:
+                sampler.skip = batches * int(self.batch_size)  # type: ignore[arg-type]
+                self._batches = batches
+        for batch in super().__iter__():
+            self._batches += 1
+            yield batch
+
+    def state_dict(self) -> dict[str, int]:
+        return {"epoch": self._epoch, "batches": self._batches}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self._resume = (int(state["epoch"]), int(state["batches"]))
 
 
 class OccupancyDataModule(L.LightningDataModule):
@@ -161,8 +203,10 @@ class OccupancyDataModule(L.LightningDataModule):
         if stage in (None, "test"):
             self._open("test")
 
-    def _loader(self, ds: Dataset, batch_size: int, sampler: Sampler[int]) -> DataLoader:
-        return DataLoader(
+    def _loader(
+        self, ds: Dataset, batch_size: int, sampler: Sampler[int], cls: type = DataLoader
+    ) -> DataLoader:
+        return cls(
             ds,
             batch_size=batch_size,
             sampler=sampler,
@@ -175,7 +219,7 @@ class OccupancyDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         ds = self._open("train")
         sampler = EpochSampler(len(ds), self.samples_per_epoch, seed=self.seed)
-        return self._loader(ds, self.batch_size, sampler)
+        return self._loader(ds, self.batch_size, sampler, ResumableLoader)
 
     def val_dataloader(self) -> DataLoader:
         ds = self._open("val")
