@@ -23,6 +23,7 @@ from typing import Any
 import lightning as L
 import torch
 from hydra.utils import instantiate
+from lightning.pytorch.trainer.states import TrainerFn
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
@@ -160,6 +161,7 @@ class OccupancyForecaster(L.LightningModule):
         self.val_metrics = metric_set(self.horizon)
         self.test_metrics = metric_set(self.horizon)
         self.results: dict[str, dict[str, Any]] = {}
+        self._train_sums: dict[str, tuple[float, int]] = {}  # loss name: (sum * batch, windows)
         self._figure_batch: dict[str, torch.Tensor] | None = None
 
     def configure_evaluation(self, extrap_start: int | None) -> None:
@@ -225,10 +227,26 @@ class OccupancyForecaster(L.LightningModule):
         loss, logs = self._loss(batch)
         bs = batch["masses"].shape[0]
         for k, v in logs.items():
-            self.log(
-                f"train/{k}", v, prog_bar=k == "loss", on_step=True, on_epoch=True, batch_size=bs
-            )
+            self.log(f"train/{k}_step", v, prog_bar=k == "loss", on_step=True, on_epoch=False)
+            total, count = self._train_sums.get(k, (0.0, 0))
+            self._train_sums[k] = (total + float(v.detach()) * bs, count + bs)
         return loss
+
+    def on_train_epoch_end(self) -> None:
+        # Epoch means of the training losses, weighted by batch size. They are kept here rather
+        # than by Lightning (on_epoch=True) because Lightning's running sums are not saved in
+        # checkpoints: after a resume mid-epoch they would cover only the batches after it.
+        for k, (total, count) in self._train_sums.items():
+            self.log(f"train/{k}_epoch", total / count, prog_bar=k == "loss", on_epoch=True)
+        self._train_sums = {}
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["dpocc"] = {"train_sums": dict(self._train_sums), "results": self.results}
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        state = checkpoint.get("dpocc", {})
+        self._train_sums = dict(state.get("train_sums", {}))
+        self.results = dict(state.get("results", {}))
 
     def predict_masses(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Evaluation-mode predicted masses ``(B, horizon, 2, H, W)`` of the predicted frames.
@@ -317,13 +335,20 @@ class OccupancyForecaster(L.LightningModule):
             true,
             {type(self.net).__name__: self._figure_pred[0]},
         )
-        writer.add_figure("val/prediction", fig, global_step=self.global_step, close=True)
+        # At the step of this validation's scalars: Lightning logs them before it counts the
+        # epoch's last training step. A resumed run hides what the stopped one logged from its
+        # checkpoint's step on, which must not include this epoch's figure.
+        fitting = self.trainer.state.fn == TrainerFn.FITTING
+        step = max(self.global_step - 1, 0) if fitting else self.global_step
+        writer.add_figure("val/prediction", fig, global_step=step, close=True)
 
     # ---------------------------------------------------------------- optimizer
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
 
     def on_fit_start(self) -> None:
+        if self.trainer.ckpt_path:  # a resumed run: its first part logged them at step 0
+            return
         log_hp = getattr(self.logger, "log_hyperparams", None)
         if log_hp is not None and hasattr(self.logger, "experiment"):
             initial_hp_metrics = {f"hp/val_{n}": float("nan") for n in METRIC_NAMES}
