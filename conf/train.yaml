@@ -11,17 +11,24 @@ defaults:
   - callbacks: default
   - experiment: null
   - debug: null
+  - override hydra/job_logging: stdout   # no train.log: Lightning prints to the console itself
 
 seed: 0
 # CPU threads of torch: auto picks the faster count from measured training steps and changes it
 # when the machine gets busy (dpocc/threads.py); an integer fixes it (bit-reproducible on CPU).
 threads: auto
 # Where this run writes config.yaml, checkpoints/, tb/ and metrics.json. Under Hydra it is the
-# job's output directory (hydra.run.dir / hydra.sweep.subdir below).
+# job's output directory (hydra.run.dir / hydra.sweep.subdir below). A directory that already
+# holds a run is refused: resume it, or choose another.
 run_dir: ${hydra:runtime.output_dir}
 # Stage 2 starts from a stage-1 checkpoint: network weights only.
 init_from: null
-# Resume an interrupted run (optimizer, epoch, step): a checkpoint path, or "last".
+# Continue a stopped run: its directory (the newest of checkpoints/last.ckpt and
+# interrupted.ckpt is used) or one checkpoint file in it. Every setting comes from the run's
+# config.yaml; overrides may change only the number of epochs and how this machine runs it
+# (dpocc.resume.CHANGEABLE_ON_RESUME), any other is refused.
+resume: null
+# Not used: resume=<run dir> replaces it (a value is refused with that message).
 ckpt_path: null
 # Evaluate the best checkpoint on the test split after training.
 test_after_fit: true
@@ -30,11 +37,13 @@ figure_every_n_epochs: 5
 
 hydra:
   run:
-    dir: runs/${hydra:runtime.choices.model}/${stage.name}/${now:%Y-%m-%d_%H-%M-%S}
+    # resume=<run> trains in that run's directory
+    dir: ${dpocc.run_dir:${resume},'runs/${hydra:runtime.choices.model}/${stage.name}/${now:%Y-%m-%d_%H-%M-%S}'}
+  output_subdir: null   # no .hydra/: config.yaml is the run's record
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
     config:
       override_dirname:
-        exclude_keys: [init_from, ckpt_path, data.root, run_dir, hydra.run.dir, experiment]
+        exclude_keys: [init_from, ckpt_path, resume, data.root, run_dir, hydra.run.dir, experiment]

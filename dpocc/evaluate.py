@@ -49,8 +49,8 @@ def find_checkpoint(run_dir: Path, which: str = "best") -> Path:
         metrics = run_dir / "metrics.json"
         if metrics.is_file():
             best = json.loads(metrics.read_text()).get("best_checkpoint")
-            if best and Path(best).is_file():
-                return Path(best)
+            if best and (run_dir / best).is_file():  # relative to the run (absolute before)
+                return run_dir / best
         candidates = sorted(ckpt_dir.glob("best-*.ckpt"))
         if candidates:
             return candidates[-1]

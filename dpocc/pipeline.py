@@ -9,8 +9,9 @@ already done, so an interrupted pipeline resumes where it stopped:
 
 - generation resumes segment by segment (``dpocc.generate`` skips finished segments);
 - a baseline result newer than the dataset's manifest is kept;
-- a training run with ``metrics.json`` is done; one with ``checkpoints/last.ckpt`` but no
-  ``metrics.json`` is resumed from it (optimizer, epoch and step restored);
+- a training run with ``metrics.json`` is done; one with a ``config.yaml`` but no
+  ``metrics.json`` is resumed (``python -m dpocc.train resume=<run>``: its own config, the newest
+  checkpoint, optimizer, epoch, step and position in the epoch restored);
 - an evaluation newer than its checkpoint is kept.
 
 Each step runs as its own process (the same commands a user would type, printed before running).
@@ -19,7 +20,6 @@ Each step runs as its own process (the same commands a user would type, printed 
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import subprocess
 import sys
@@ -118,10 +118,11 @@ class Pipeline:
 
     def train(self, model: str, stage: str) -> Path:
         run = self.run_dir(model, stage)
-        if (run / "metrics.json").is_file() and not json.loads(
-            (run / "metrics.json").read_text()
-        ).get("interrupted"):
+        if (run / "metrics.json").is_file():
             print(f"done already: {run}")
+            return run
+        if (run / "config.yaml").is_file():  # started: everything else comes from its config
+            _run([self.python, "-m", "dpocc.train", f"resume={run}"])
             return run
         cmd = [
             self.python,
@@ -134,9 +135,6 @@ class Pipeline:
             f"hydra.run.dir={run}",
             *(self.cfg.get("model_overrides") or {}).get(model, []),
         ]
-        last = run / "checkpoints" / "last.ckpt"
-        if last.is_file():
-            cmd.append(f"ckpt_path={last}")
         if stage == "recursive":
             cmd.append(f"init_from={self._stage1_checkpoint(model)}")
         _run(cmd)

@@ -5,36 +5,107 @@ Examples::
     python -m dpocc.train model=prednet stage=one_step data.root=data/sim
     python -m dpocc.train stage=recursive init_from=runs/.../checkpoints/last.ckpt
     python -m dpocc.train -m model=double_prong,prednet loss.alpha=1,10,100
+    python -m dpocc.train resume=runs/prednet/one_step/2026-12-16_10-00-00   # after Ctrl-C, kill
 
 Each run writes into its run directory: ``config.yaml`` (the resolved config, which evaluation
-reads back), ``checkpoints/`` (best by ``val/mse`` and ``last.ckpt``), TensorBoard events under
-``tb/`` and ``metrics.json`` at the end.
+and ``resume=`` read back; written when the first training step has finished),
+``checkpoints/`` (``best-epoch*.ckpt`` by ``val/mse``, ``last.ckpt`` at the end of every epoch,
+``interrupted.ckpt`` after SIGINT or SIGTERM), TensorBoard events under ``tb/`` and
+``metrics.json`` at the end. A start that fails before its first training step leaves the
+directory as it was; see :mod:`dpocc.resume`.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+import os
+import signal
+import sys
+import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import hydra
 import lightning as L
 import torch
+from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import TensorBoardLogger
+from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dpocc.data import OccupancyDataModule
 from dpocc.forecaster import OccupancyForecaster
+from dpocc.resume import (
+    RUN_FILES,
+    AtomicCheckpointIO,
+    ConfigError,
+    FollowMovedRun,
+    ResumableCSVLogger,
+    RunStarted,
+    StartGuard,
+    StopOnSignal,
+    TrainingInterrupted,
+    checkpoint_step,
+    resume_checkpoint,
+    resume_config,
+    run_dir_of,
+)
 from dpocc.shards import ShardError, load_manifest
 from dpocc.threads import ThreadTunerCallback, configure_threads
 
-__all__ = ["ConfigError", "build", "load_init_weights", "main", "train", "validate_config"]
+__all__ = [
+    "ConfigError",
+    "TrainingInterrupted",
+    "build",
+    "load_init_weights",
+    "main",
+    "train",
+    "validate_config",
+]
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+_IMPORTED_NS = time.time_ns()  # before Hydra creates the run directory (see StartGuard)
 
 
-class ConfigError(ValueError):
-    """A training config value is invalid; the message names the field and the allowed values."""
+def _hydra_run_dir(resume: str | None, default: str) -> str:
+    """``hydra.run.dir``: the run being resumed, else ``default``."""
+    return str(run_dir_of(resume)) if resume else default
+
+
+if not OmegaConf.has_resolver("dpocc.run_dir"):
+    OmegaConf.register_new_resolver("dpocc.run_dir", _hydra_run_dir)
+
+
+class _DropLitLoggerTip(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "litlogger" not in str(record.msg)
+
+
+def _quiet_known_noise(resuming: bool = False) -> None:
+    """Silence the messages Lightning prints that are not about the run: its advertisement for
+    LitLogger, a deprecation warning Lightning's own code triggers in torch (``LeafSpec``,
+    lightning/pytorch/utilities/_pytree.py) and, when resuming, that the checkpoint directory is
+    not empty (it holds the checkpoint being resumed). Nothing else is filtered."""
+    logger = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    if not any(isinstance(f, _DropLitLoggerTip) for f in logger.filters):
+        logger.addFilter(_DropLitLoggerTip())
+    warnings.filterwarnings(
+        "ignore",
+        message=r".*isinstance\(treespec, LeafSpec\)` is deprecated",
+        module=r"lightning\.pytorch\.utilities\._pytree",
+    )
+    if resuming:
+        warnings.filterwarnings(
+            "ignore",
+            message=r"Checkpoint directory .* exists and is not empty",
+            module=r"lightning\.pytorch\.callbacks\.model_checkpoint",
+        )
 
 
 def _is_multirun() -> bool:
@@ -167,15 +238,38 @@ def load_init_weights(module: OccupancyForecaster, path: str | Path) -> None:
         ) from err
 
 
-def _instantiate_dict(group: DictConfig | None) -> list[Any]:
+def _instantiate_dict(
+    group: DictConfig | None, extra: dict[type, dict[str, Any]] | None = None
+) -> list[Any]:
+    """Instantiate every entry of a callbacks or logger group; ``extra`` maps a target class to
+    keyword arguments it gets."""
     if not group:
         return []
-    return [hydra.utils.instantiate(v) for v in group.values() if v is not None]
+    out = []
+    for v in group.values():
+        if v is None:
+            continue
+        cls = hydra.utils.get_class(v._target_)
+        kwargs = next((kw for c, kw in (extra or {}).items() if issubclass(cls, c)), {})
+        out.append(hydra.utils.instantiate(v, **kwargs))
+    return out
 
 
-def build(cfg: DictConfig) -> tuple[OccupancyDataModule, OccupancyForecaster, L.Trainer]:
+def build(
+    cfg: DictConfig,
+    *,
+    resume_from: str | Path | None = None,
+    callbacks: list[L.Callback] | None = None,
+) -> tuple[OccupancyDataModule, OccupancyForecaster, L.Trainer]:
     """Validate ``cfg`` (:func:`validate_config`), then build the DataModule, the LightningModule
-    and the Trainer."""
+    and the Trainer.
+
+    Args:
+        cfg: the training config.
+        resume_from: the checkpoint a resumed fit starts from: ``init_from`` is then not loaded,
+            and the loggers hide (TensorBoard) or drop (CSV) what was logged after it.
+        callbacks: more callbacks for the Trainer.
+    """
     validate_config(cfg)
     datamodule: OccupancyDataModule = hydra.utils.instantiate(cfg.data)
     module = OccupancyForecaster(
@@ -189,36 +283,189 @@ def build(cfg: DictConfig) -> tuple[OccupancyDataModule, OccupancyForecaster, L.
         eval_fusion_normalized=cfg.loss.eval_fusion_normalized,
         figure_every_n_epochs=cfg.figure_every_n_epochs,
     )
-    if cfg.get("init_from"):
+    if cfg.get("init_from") and resume_from is None:
         load_init_weights(module, cfg.init_from)
-    callbacks = _instantiate_dict(cfg.get("callbacks"))
+    all_callbacks = [*_instantiate_dict(cfg.get("callbacks")), *(callbacks or [])]
     threads = cfg.get("threads", "auto")
     if threads == "auto":
-        callbacks.append(ThreadTunerCallback())
+        all_callbacks.append(ThreadTunerCallback())
     else:
         configure_threads(threads)
+    logger_kwargs: dict[type, dict[str, Any]] = {}
+    if resume_from is not None:
+        step = checkpoint_step(Path(resume_from))
+        # TensorBoard hides the events of steps >= purge_step written before it (by the run
+        # that stopped after the checkpoint); the CSV logger drops those rows.
+        all_callbacks.append(FollowMovedRun())
+        logger_kwargs = {
+            TensorBoardLogger: {"purge_step": step},
+            ResumableCSVLogger: {"purge_step": step},
+        }
     trainer = hydra.utils.instantiate(
         cfg.trainer,
-        callbacks=callbacks,
-        logger=_instantiate_dict(cfg.get("logger")) or False,
+        callbacks=all_callbacks,
+        logger=_instantiate_dict(cfg.get("logger"), logger_kwargs) or False,
         default_root_dir=str(cfg.run_dir),
+        plugins=[AtomicCheckpointIO()],
+        enable_autolog_hparams=False,  # the module logs them, with the hp/ metrics
     )
     return datamodule, module, trainer
 
 
-def train(cfg: DictConfig) -> dict[str, Any]:
-    """Validate, train, test and write ``metrics.json``; return its content."""
-    L.seed_everything(int(cfg.seed), workers=True)
-    datamodule, module, trainer = build(cfg)  # validates the config first
-    run_dir = Path(str(cfg.run_dir))
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
-    ckpt_cb = trainer.checkpoint_callback
-    best = getattr(ckpt_cb, "best_model_path", "") or None
-    if cfg.get("test_after_fit", True) and not trainer.interrupted:
+def _defaults() -> DictConfig:
+    """The training config composed without overrides (what ``resume`` compares against)."""
+    if GlobalHydra.instance().is_initialized():
+        return hydra.compose("train", overrides=[])
+    with hydra.initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        return hydra.compose("train", overrides=[])
+
+
+def _portable(value: Any, run_dir: str) -> Any:
+    """``value`` with paths inside ``run_dir`` written as ``${run_dir}/...``."""
+    if isinstance(value, dict):
+        return {k: _portable(v, run_dir) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_portable(v, run_dir) for v in value]
+    if isinstance(value, str) and (value == run_dir or value.startswith(run_dir + os.sep)):
+        return "${run_dir}" + value[len(run_dir) :]
+    return value
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+@rank_zero_only
+def _write_config(cfg: DictConfig, run_dir: Path) -> None:
+    """``config.yaml``: the resolved config; paths inside the run as ``${run_dir}/...``, so the
+    directory can move."""
+    saved = OmegaConf.to_container(cfg, resolve=True)
+    saved = {k: _portable(v, str(run_dir)) for k, v in saved.items() if k != "run_dir"}
+    saved = {"run_dir": str(run_dir), **saved, "resume": None}
+    _write_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(saved)))
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with NaN and infinities as None (JSON has no token for them)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _checkpoints(trainer: L.Trainer, run_dir: Path) -> tuple[str | None, str | None]:
+    """The best and the last checkpoint the fit wrote, relative to the run directory."""
+    best = last = None
+    for cb in trainer.callbacks:
+        if not isinstance(cb, ModelCheckpoint) or not cb.best_model_path:
+            continue
+        path = Path(cb.best_model_path)
+        rel = str(path.relative_to(run_dir)) if path.is_relative_to(run_dir) else str(path)
+        if cb.monitor is None:
+            last = last or rel
+        else:
+            best = best or rel
+    return best, last
+
+
+def _hydra_dir_besides(run_dir: Path) -> StartGuard | None:
+    """A guard of Hydra's output directory when it is neither ``run_dir`` nor around it or in it
+    (``run_dir=`` given on the command line): it stays empty and is removed at the end."""
+    if not HydraConfig.initialized():
+        return None
+    out = Path(HydraConfig.get().runtime.output_dir).absolute()
+    if out == run_dir or out in run_dir.parents or run_dir in out.parents:
+        return None
+    return StartGuard(out, _IMPORTED_NS)
+
+
+def _refuse_existing_run(run_dir: Path) -> None:
+    found = [name for name in RUN_FILES if (run_dir / name).exists()]
+    if found:
+        raise ConfigError(
+            f"run_dir={run_dir} already holds a run ({', '.join(found)}): resume it with "
+            f"resume={run_dir}, or choose another directory"
+        )
+
+
+def train(
+    cfg: DictConfig,
+    *,
+    defaults: DictConfig | None = None,
+    overrides: list[str] | None = None,
+) -> dict[str, Any]:
+    """Validate, train, test and write ``metrics.json``; return its content.
+
+    With ``cfg.resume`` set, the run's own ``config.yaml`` is the config and training continues
+    from its newest checkpoint (see :func:`dpocc.resume.resume_config`: ``defaults`` is the
+    config without overrides, composed here when not given; ``overrides`` the override strings
+    ``cfg`` was composed with, under Hydra its command line's).
+
+    Raises:
+        ConfigError: a bad config, before anything is written.
+        TrainingInterrupted: SIGINT or SIGTERM stopped training; resume with ``resume=<run>``.
+    """
+    resuming = bool(cfg.get("resume"))
+    _quiet_known_noise(resuming)
+    run_dir = run_dir_of(cfg.resume) if resuming else Path(str(cfg.run_dir)).absolute()
+    guard = StartGuard(run_dir, _IMPORTED_NS if HydraConfig.initialized() else None)
+    stray = _hydra_dir_besides(run_dir)  # Hydra's output directory when run_dir= points elsewhere
+    started = RunStarted(lambda: _write_config(cfg, run_dir))
+    try:
+        if cfg.get("ckpt_path") is not None:
+            raise ConfigError(
+                f"ckpt_path={cfg.ckpt_path}: resuming takes resume=<run dir> (or "
+                "resume=<run dir>/checkpoints/<file>.ckpt), which reads the run's config.yaml back"
+            )
+        resume_from = None
+        if resuming:
+            if _is_multirun():
+                raise ConfigError(
+                    f"resume={cfg.resume}: resume one run at a time, not in a multirun"
+                )
+            if stray is not None:
+                raise ConfigError(
+                    f"resume={cfg.resume}: hydra.run.dir={stray.run_dir} is not that run's "
+                    "directory (resume= sets it; drop hydra.run.dir)"
+                )
+            if overrides is None and HydraConfig.initialized():
+                overrides = list(HydraConfig.get().overrides.task)
+            defaults = defaults if defaults is not None else _defaults()
+            cfg = resume_config(cfg, defaults, overrides or [])
+            resume_from = resume_checkpoint(cfg.resume)
+            _refuse_finished(run_dir, cfg)
+        else:
+            with open_dict(cfg):
+                cfg.run_dir = str(run_dir)
+            _refuse_existing_run(run_dir)
+        L.seed_everything(int(cfg.seed), workers=True)
+        datamodule, module, trainer = build(cfg, resume_from=resume_from, callbacks=[started])
+        trainer.fit(module, datamodule=datamodule, ckpt_path=resume_from)
+        stop = next((cb for cb in trainer.callbacks if isinstance(cb, StopOnSignal)), None)
+        if stop is not None and (stop.stopping or stop.signum is not None):
+            # the signal came in the last step or after it: the fit is complete, skip the test
+            raise TrainingInterrupted(stop.signum or signal.SIGTERM, trainer.global_step, None)
+        started()  # a resumed fit with no step left to train still completes the run
+    except BaseException:
+        if not started.done:
+            guard.discard()
+        raise
+    finally:
+        if stray is not None:
+            stray.discard()
+    best, last = _checkpoints(trainer, run_dir)
+    if cfg.get("test_after_fit", True):
         trainer.test(
-            module, datamodule=datamodule, ckpt_path=best or None, weights_only=False, verbose=False
+            module,
+            datamodule=datamodule,
+            ckpt_path=str(run_dir / best) if best else None,
+            weights_only=False,
+            verbose=False,
         )
     summary = {
         "model": type(module.net).__name__,
@@ -230,18 +477,45 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         "epochs": int(trainer.current_epoch),
         "global_step": int(trainer.global_step),
         "best_checkpoint": best,
-        "last_checkpoint": str(Path(ckpt_cb.dirpath) / "last.ckpt") if ckpt_cb else None,
-        "interrupted": bool(trainer.interrupted),
+        "last_checkpoint": last,
         **module.results,
     }
-    (run_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
+    summary = _finite(summary)
+    if trainer.is_global_zero:
+        _write_atomic(run_dir / "metrics.json", json.dumps(summary, indent=2, allow_nan=False))
+        (run_dir / "checkpoints" / "interrupted.ckpt").unlink(missing_ok=True)  # superseded
     return summary
+
+
+def _refuse_finished(run_dir: Path, cfg: DictConfig) -> None:
+    metrics = run_dir / "metrics.json"
+    if not metrics.is_file():
+        return
+    epochs = json.loads(metrics.read_text()).get("epochs", 0)
+    if epochs >= int(cfg.trainer.max_epochs):
+        raise ConfigError(
+            f"resume={cfg.resume}: the run has finished its {epochs} epochs (metrics.json); to "
+            f"train it further, resume with stage.max_epochs=<more than {epochs}>"
+        )
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
     """Hydra entry point; returns the validation MSE (for sweepers)."""
-    summary = train(cfg)
+    try:
+        summary = train(cfg)
+    except (ConfigError, ShardError) as err:
+        print(f"dpocc.train: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    except TrainingInterrupted as stop:
+        run = cfg.get("resume") or cfg.run_dir
+        saved = f"{stop.checkpoint} written; " if stop.checkpoint else ""
+        print(
+            f"{signal.Signals(stop.signum).name}: training stopped after step {stop.step}; "
+            f"{saved}resume with: python -m dpocc.train resume={run_dir_of(run)}",
+            file=sys.stderr,
+        )
+        sys.exit(128 + stop.signum)
     val = summary.get("val", {}).get("mse", {})
     return val.get("mean")
 

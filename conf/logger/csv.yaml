@@ -1,5 +1,5 @@
 csv:
-  _target_: lightning.pytorch.loggers.CSVLogger
+  _target_: dpocc.resume.ResumableCSVLogger  # appends on resume (Lightning's CSVLogger deletes metrics.csv)
   save_dir: ${run_dir}
   name: csv
   version: ""
