@@ -31,6 +31,7 @@ from dpocc.forecaster import (
     metric_set,
     score_batch,
 )
+from dpocc.quiet import quiet_lightning
 
 __all__ = ["evaluate_baseline", "evaluate_run", "find_checkpoint", "main"]
 
@@ -118,6 +119,7 @@ def evaluate_run(
     if batch_size is not None:
         overrides["eval_batch_size"] = batch_size
     datamodule = hydra.utils.instantiate(cfg.data, **overrides)
+    quiet_lightning()
     trainer = L.Trainer(
         accelerator=accelerator,
         devices=1,

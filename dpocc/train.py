@@ -18,13 +18,11 @@ directory as it was; see :mod:`dpocc.resume`.
 from __future__ import annotations
 
 import json
-import logging
 import math
 import os
 import signal
 import sys
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +39,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dpocc.data import OccupancyDataModule
 from dpocc.forecaster import OccupancyForecaster
+from dpocc.quiet import quiet_lightning
 from dpocc.resume import (
     RUN_FILES,
     AtomicCheckpointIO,
@@ -80,32 +79,6 @@ def _hydra_run_dir(resume: str | None, default: str) -> str:
 
 if not OmegaConf.has_resolver("dpocc.run_dir"):
     OmegaConf.register_new_resolver("dpocc.run_dir", _hydra_run_dir)
-
-
-class _DropLitLoggerTip(logging.Filter):
-    def filter(self, record: logging.LogRecord) -> bool:
-        return "litlogger" not in str(record.msg)
-
-
-def _quiet_known_noise(resuming: bool = False) -> None:
-    """Silence the messages Lightning prints that are not about the run: its advertisement for
-    LitLogger, a deprecation warning Lightning's own code triggers in torch (``LeafSpec``,
-    lightning/pytorch/utilities/_pytree.py) and, when resuming, that the checkpoint directory is
-    not empty (it holds the checkpoint being resumed). Nothing else is filtered."""
-    logger = logging.getLogger("lightning.pytorch.utilities.rank_zero")
-    if not any(isinstance(f, _DropLitLoggerTip) for f in logger.filters):
-        logger.addFilter(_DropLitLoggerTip())
-    warnings.filterwarnings(
-        "ignore",
-        message=r".*isinstance\(treespec, LeafSpec\)` is deprecated",
-        module=r"lightning\.pytorch\.utilities\._pytree",
-    )
-    if resuming:
-        warnings.filterwarnings(
-            "ignore",
-            message=r"Checkpoint directory .* exists and is not empty",
-            module=r"lightning\.pytorch\.callbacks\.model_checkpoint",
-        )
 
 
 def _is_multirun() -> bool:
@@ -411,7 +384,7 @@ def train(
         TrainingInterrupted: SIGINT or SIGTERM stopped training; resume with ``resume=<run>``.
     """
     resuming = bool(cfg.get("resume"))
-    _quiet_known_noise(resuming)
+    quiet_lightning(resuming)
     run_dir = run_dir_of(cfg.resume) if resuming else Path(str(cfg.run_dir)).absolute()
     guard = StartGuard(run_dir, _IMPORTED_NS if HydraConfig.initialized() else None)
     stray = _hydra_dir_besides(run_dir)  # Hydra's output directory when run_dir= points elsewhere
