@@ -1,4 +1,5 @@
-"""Training: the LightningModule, the two stages, resuming, sweeps and config errors (issue 6)."""
+"""Training: the LightningModule, the two stages, sweeps and config errors (issue 6); resuming is
+tested in test_resume.py."""
 
 from __future__ import annotations
 
@@ -95,16 +96,17 @@ def _net_state(ckpt: Path) -> dict[str, torch.Tensor]:
 
 def test_stage2_starts_from_stage1_weights(toy_dataset, tmp_path):
     s1 = train(_cfg(tmp_path / "s1", toy_dataset, "double_prong"))
-    assert s1["stage"] == "one_step" and Path(s1["last_checkpoint"]).is_file()
+    last = tmp_path / "s1" / s1["last_checkpoint"]  # relative to the run directory
+    assert s1["stage"] == "one_step" and last.is_file()
     cfg2 = _cfg(
         tmp_path / "s2",
         toy_dataset,
         "double_prong",
-        ["stage=recursive", "stage.sequence_length=8", f"init_from={s1['last_checkpoint']}"],
+        ["stage=recursive", "stage.sequence_length=8", f"init_from={last}"],
     )
     _, module, _ = build(cfg2)
     assert module.extrap_start == 5 and module.lr == pytest.approx(1e-5)
-    expected = _net_state(Path(s1["last_checkpoint"]))
+    expected = _net_state(last)
     got = {f"net.{k}": v for k, v in module.net.state_dict().items()}
     assert expected.keys() == got.keys()
     for k, v in expected.items():
@@ -118,31 +120,10 @@ def test_stage2_starts_from_stage1_weights(toy_dataset, tmp_path):
 
 def test_init_from_mismatching_checkpoint_is_a_clear_error(toy_dataset, tmp_path):
     s1 = train(_cfg(tmp_path / "a", toy_dataset, "prednet"))
-    cfg = _cfg(tmp_path / "b", toy_dataset, "double_prong", [f"init_from={s1['last_checkpoint']}"])
+    last = tmp_path / "a" / s1["last_checkpoint"]
+    cfg = _cfg(tmp_path / "b", toy_dataset, "double_prong", [f"init_from={last}"])
     with pytest.raises(ConfigError, match=r"init_from=.*do not fit model=DoubleProng"):
         build(cfg)
-
-
-@pytest.mark.xfail(
-    reason="with the residual output head the resumed run ends about 1e-4 away from the "
-    "uninterrupted one (the paper head passes): not yet explained; resume exactness is the "
-    "issue 'Runs a researcher can trust'",
-    strict=False,
-)
-def test_resumed_run_ends_with_the_same_weights(toy_dataset, tmp_path):
-    extra = ["stage.max_epochs=2", "test_after_fit=false", "data.samples_per_epoch=6"]
-    full = train(_cfg(tmp_path / "full", toy_dataset, "prednet", extra))
-    first = train(_cfg(tmp_path / "part", toy_dataset, "prednet", [*extra, "stage.max_epochs=1"]))
-    assert first["epochs"] == 1
-    after_one_epoch = _net_state(Path(first["last_checkpoint"]))
-    resume = [*extra, f"ckpt_path={first['last_checkpoint']}"]
-    resumed = train(_cfg(tmp_path / "part", toy_dataset, "prednet", resume))
-    assert resumed["global_step"] == full["global_step"] == 6
-    a, b = _net_state(Path(full["last_checkpoint"])), _net_state(Path(resumed["last_checkpoint"]))
-    for k in a:
-        assert torch.allclose(a[k], b[k], atol=1e-6), k
-    # and after one epoch the weights were still different
-    assert any(not torch.allclose(a[k], after_one_epoch[k]) for k in a)
 
 
 def test_run_directory_holds_config_checkpoints_events_and_metrics(toy_dataset, tmp_path):
@@ -156,6 +137,8 @@ def test_run_directory_holds_config_checkpoints_events_and_metrics(toy_dataset, 
     assert saved.model._target_ == "dpocc.models.PredNet"
     assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
     assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+    assert (tmp_path / metrics["last_checkpoint"]) == tmp_path / "checkpoints" / "last.ckpt"
+    assert (tmp_path / metrics["best_checkpoint"]).is_file()
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))
@@ -243,8 +226,14 @@ def test_ddp_inside_multirun_is_refused(toy_dataset, tmp_path):
         ],
         tmp_path,
     )
-    assert res.returncode != 0
-    assert "DDP inside a Hydra multirun is refused" in res.stderr
+    assert res.returncode == 2
+    # one line, no traceback
+    assert (
+        res.stderr.strip()
+        .splitlines()[-1]
+        .startswith("dpocc.train: error: DDP inside a Hydra multirun is refused")
+    )
+    assert "Traceback" not in res.stderr
 
 
 def test_alpha_multirun_gives_one_run_directory_per_value(toy_dataset, tmp_path):

@@ -1,0 +1,40 @@
+"""A callback for tests of interrupted runs: send a signal to this process once, between the
+forward and the backward pass of one training step."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import lightning as L
+
+
+class SignalAt(L.Callback):
+    """Send ``signal`` (a name, e.g. ``"SIGINT"``) to this process at global step ``step``.
+
+    ``once`` is a marker file written just before: a resumed run that reaches the step again (it
+    read this callback back from the run's config.yaml) sends nothing.
+    """
+
+    def __init__(self, step: int, signal: str, once: str) -> None:
+        self.step = step
+        self.signal = signal
+        self.once = Path(once)
+
+    def on_before_backward(self, trainer: L.Trainer, pl_module: L.LightningModule, loss) -> None:
+        if trainer.global_step == self.step and not self.once.exists():
+            self.once.touch()
+            os.kill(os.getpid(), getattr(signal, self.signal))
+
+
+class RaiseAt(L.Callback):
+    """Fail at global step ``step``, between the forward and the backward pass (a crash in the
+    first step: a start that never finished a step)."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_before_backward(self, trainer: L.Trainer, pl_module: L.LightningModule, loss) -> None:
+        if trainer.global_step == self.step:
+            raise RuntimeError(f"RaiseAt: step {self.step}")
