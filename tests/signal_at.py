@@ -29,12 +29,16 @@ class SignalAt(L.Callback):
 
 
 class RaiseAt(L.Callback):
-    """Fail at global step ``step``, between the forward and the backward pass (a crash in the
-    first step: a start that never finished a step)."""
+    """Fail at global step ``step``, between the forward and the backward pass (a crash). With
+    ``once`` (a marker file, as :class:`SignalAt`), only the first time."""
 
-    def __init__(self, step: int) -> None:
+    def __init__(self, step: int, once: str | None = None) -> None:
         self.step = step
+        self.once = Path(once) if once else None
 
     def on_before_backward(self, trainer: L.Trainer, pl_module: L.LightningModule, loss) -> None:
-        if trainer.global_step == self.step:
-            raise RuntimeError(f"RaiseAt: step {self.step}")
+        if trainer.global_step != self.step or (self.once is not None and self.once.exists()):
+            return
+        if self.once is not None:
+            self.once.touch()
+        raise RuntimeError(f"RaiseAt: step {self.step}")

@@ -8,6 +8,7 @@ splits some reductions, so with threads=auto even two uninterrupted runs differ 
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import math
@@ -25,6 +26,7 @@ from test_train import FAST, SMALL, _cfg, _net_state, compose_train
 
 from dpocc.data import EpochSampler, ResumableLoader
 from dpocc.pipeline import Pipeline
+from dpocc.resume import StopOnSignal
 from dpocc.train import ConfigError, TrainingInterrupted, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -67,6 +69,11 @@ def _scalars(run: Path) -> dict[str, list[tuple]]:
     for tag in acc.Tags()["images"]:
         out[f"image:{tag}"] = [(e.step,) for e in acc.Images(tag)]
     return out
+
+
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
 
 
 def _cli(args: list[str], cwd: Path, quiet: bool = True) -> subprocess.CompletedProcess:
@@ -246,6 +253,42 @@ def test_signal_in_the_last_step_of_an_epoch_resumes_from_last_ckpt(
     _resume(run)
     assert _strict_json(run / "metrics.json") == _strict_json(reference / "metrics.json")
     assert _scalars(run) == _scalars(reference)
+
+
+def test_a_crash_mid_epoch_resumes_from_last_ckpt_with_both_loggers(toy_dataset, tmp_path):
+    """A crash in step 5 (like a kill -9, but in this process): the run resumes from last.ckpt
+    and trains steps 4 and 5 again; TensorBoard and metrics.csv (logger=all) show each step
+    once, as the uninterrupted run does. Lightning's CSVLogger would have deleted metrics.csv."""
+    both = [*TINY, f"data.root={toy_dataset}", "logger=all"]
+    train(compose_train([*both, f"run_dir={tmp_path / 'ref'}"]))
+    run = tmp_path / "run"
+    crash = [
+        "+callbacks.crash._target_=signal_at.RaiseAt",
+        "+callbacks.crash.step=4",
+        f"+callbacks.crash.once={tmp_path / 'crashed'}",
+    ]
+    with pytest.raises(RuntimeError, match="RaiseAt: step 4"):
+        train(compose_train([*both, f"run_dir={run}", *crash]))
+    assert (run / "config.yaml").is_file()  # it had started: the directory stays
+    logged = max(float(r["step"]) for r in _csv_rows(run / "csv/metrics.csv"))
+    assert logged >= torch.load(run / "checkpoints/last.ckpt", weights_only=False)["global_step"]
+    _resume(run)
+
+    assert _csv_rows(run / "csv/metrics.csv") == _csv_rows(tmp_path / "ref/csv/metrics.csv")
+    assert _scalars(run) == _scalars(tmp_path / "ref")
+    a, b = (
+        _net_state(tmp_path / "ref/checkpoints/last.ckpt"),
+        _net_state(run / "checkpoints/last.ckpt"),
+    )
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_second_signal_stops_at_once():
+    stop = StopOnSignal(Path("unused"))
+    stop._handle(signal.SIGINT, None)
+    assert stop.signum == signal.SIGINT and not stop.stopping  # stops at the step's end
+    with pytest.raises(KeyboardInterrupt):
+        stop._handle(signal.SIGINT, None)
 
 
 # ------------------------------------------------------------------ nothing overwritten on start
