@@ -32,6 +32,7 @@ from dpocc.forecaster import (
     metric_set,
     score_batch,
 )
+from dpocc.quiet import quiet_lightning
 
 __all__ = ["evaluate_baseline", "evaluate_run", "find_checkpoint", "main"]
 
@@ -50,8 +51,8 @@ def find_checkpoint(run_dir: Path, which: str = "best") -> Path:
         metrics = run_dir / "metrics.json"
         if metrics.is_file():
             best = json.loads(metrics.read_text()).get("best_checkpoint")
-            if best and Path(best).is_file():
-                return Path(best)
+            if best and (run_dir / best).is_file():  # relative to the run (absolute before)
+                return run_dir / best
         candidates = sorted(ckpt_dir.glob("best-*.ckpt"))
         if candidates:
             return candidates[-1]
@@ -119,6 +120,7 @@ def evaluate_run(
     if batch_size is not None:
         overrides["eval_batch_size"] = batch_size
     datamodule = hydra.utils.instantiate(cfg.data, **overrides)
+    quiet_lightning()
     trainer = L.Trainer(
         accelerator=accelerator,
         devices=1,

@@ -1,7 +1,7 @@
 """Short labels of training runs for tables and figures, from what was typed to make them.
 
 A run started by ``python -m dpocc.train`` (alone, in a ``-m`` sweep or by the pipeline) keeps
-its command-line overrides in ``<run>/.hydra/overrides.yaml``. Its label is the network's name,
+its command-line overrides in ``<run>/overrides.yaml``. Its label is the network's name,
 the overrides that tell it apart from the other runs shown beside it, with short keys
 (``alpha=10`` for ``loss.alpha=10``, ``size=tiny``), and its training stage::
 
@@ -86,11 +86,12 @@ class RunDescription:
 
 
 def read_overrides(run_dir: str | Path) -> list[str]:
-    """The command-line overrides of a Hydra run (``.hydra/overrides.yaml``); [] without it."""
-    path = Path(run_dir) / ".hydra" / "overrides.yaml"
-    if not path.is_file():
-        return []
-    return [str(o) for o in OmegaConf.load(path)]
+    """The overrides a run was started with: its ``overrides.yaml`` (written by ``dpocc.train``),
+    else Hydra's ``.hydra/overrides.yaml`` (other Hydra apps); [] without either."""
+    for path in (Path(run_dir) / "overrides.yaml", Path(run_dir) / ".hydra" / "overrides.yaml"):
+        if path.is_file():
+            return [str(o) for o in OmegaConf.load(path)]
+    return []
 
 
 def _parse(overrides: Sequence[str]) -> dict[str, str]:
