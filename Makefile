@@ -5,12 +5,12 @@ SHELL := /bin/bash
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3 2>/dev/null)
 VENV ?= .venv
 # Installed before anything that depends on torch: a bare `torch` requirement would pull a
-# multi-GB CUDA build. Override for a GPU machine, e.g. TORCH_SPEC='torch==2.13.0' with an index.
-TORCH_SPEC ?= torch==2.13.0
+# multi-GB CUDA build. Override for a GPU machine, e.g. TORCH_REQ='torch==2.13.0' with an index.
+TORCH_REQ ?= torch==2.13.0
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --disable-pip-version-check
 STAMP := $(VENV)/.dpocc-installed
-SPEC_FILE := $(VENV)/.torch-spec
+TORCH_REQ_FILE := $(VENV)/.torch-req
 PYTEST_ARGS ?=
 # make paper DATA=waymo ROOT=<Waymo v2 root>: the paper's study on the Waymo Open Dataset.
 DATA ?= sim
@@ -27,14 +27,14 @@ $(PY):
 		{ echo "error: $(PYTHON) is older than Python 3.11" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 
-# Rewritten only when TORCH_SPEC changes, so the stamp below re-runs only then.
-$(SPEC_FILE): FORCE | $(PY)
-	@[ "$$(cat $@ 2>/dev/null)" = "$(TORCH_SPEC)" ] || echo "$(TORCH_SPEC)" > $@
+# Rewritten only when TORCH_REQ changes, so the stamp below re-runs only then.
+$(TORCH_REQ_FILE): FORCE | $(PY)
+	@[ "$$(cat $@ 2>/dev/null)" = "$(TORCH_REQ)" ] || echo "$(TORCH_REQ)" > $@
 
 # .[dev] includes the cluster and search extras (pure-Python wheels; torch stays as installed
 # first): the default test suite covers them.
-$(STAMP): pyproject.toml $(SPEC_FILE) | $(PY)
-	$(PIP) install "$(TORCH_SPEC)"
+$(STAMP): pyproject.toml $(TORCH_REQ_FILE) | $(PY)
+	$(PIP) install "$(TORCH_REQ)"
 	$(PIP) install -e '.[dev]'
 	@touch $@
 
