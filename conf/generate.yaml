@@ -16,7 +16,7 @@ workers: 0
 # rich progress bar on stderr.
 progress: true
 
-# Sequences and splits (SPEC section 4).
+# Sequences and splits (docs/decisions.md, "Sequences and splits").
 dataset:
   # 20 consecutive frames (2 s at 10 Hz): 5 inputs + 15 predicted [paper].
   sequence_length: 20

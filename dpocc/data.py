@@ -5,12 +5,13 @@ Each item is one window of ``T`` consecutive frames::
     {"masses": (T, 2, H, W) float32, "mask": (T, H, W) float32,
      "poses": (T, 4, 4) float64 world_from_vehicle (m), "segment": str, "start": int}
 
-Training draws ``samples_per_epoch`` windows per epoch (the paper: 2000, SPEC section 6) from the
-training windows with :class:`EpochSampler`, whose order depends only on ``(seed, epoch)``. The
-training loader (:class:`ResumableLoader`) saves its position within the epoch in every checkpoint,
-so a run resumed from a checkpoint written mid-epoch draws the rest of that epoch's windows, not
-its first ones again, and sees the same windows as an uninterrupted run. Under DDP every sampler
-hands each rank its own share itself (the Trainer runs with ``use_distributed_sampler=False``).
+Training draws ``samples_per_epoch`` windows per epoch (the paper: 2000; docs/decisions.md,
+"Optimizer and schedule") from the training windows with :class:`EpochSampler`, whose order depends
+only on ``(seed, epoch)``. The training loader (:class:`ResumableLoader`) saves its position within
+the epoch in every checkpoint, so a run resumed from a checkpoint written mid-epoch draws the rest
+of that epoch's windows, not its first ones again, and sees the same windows as an uninterrupted
+run. Under DDP every sampler hands each rank its own share itself (the Trainer runs with
+``use_distributed_sampler=False``).
 """
 
 from __future__ import annotations
@@ -143,7 +144,7 @@ class OccupancyDataModule(L.LightningDataModule):
 
     Args:
         root: dataset directory written by ``python -m dpocc.generate``.
-        batch_size: training batch size (the paper's code: 16, SPEC section 6).
+        batch_size: training batch size (the paper's code: 16).
         eval_batch_size: validation / test batch size (defaults to ``batch_size``).
         samples_per_epoch: training windows drawn per epoch (the paper: 2000).
         num_workers: DataLoader worker processes.

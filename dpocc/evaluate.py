@@ -6,10 +6,11 @@ A baseline (:mod:`dpocc.baselines`) is scored on the same windows by the same me
 ``parameters`` 0, ``checkpoint`` null).
 
 The run's own ``config.yaml`` and checkpoint define everything (model, data, sequence length);
-nothing is retyped. Evaluation is recursive, as in the paper's Table I (SPEC section 7): 5 input
-frames and 15 predicted, unless ``--extrap-start`` says otherwise. The double prong's fusion is
-renormalized. Results go to ``RUN_DIR/eval/<split>_metrics.json`` and ``.csv``: per-step and
-averaged MSE, dynamic MSE, dynamic-cell MSE and IS, each with its standard error.
+nothing is retyped. Evaluation is recursive, as in the paper's Table I (docs/decisions.md,
+"Evaluation protocol"): 5 input frames and 15 predicted, unless ``--extrap-start`` says otherwise.
+The double prong's fusion is renormalized. Results go to ``RUN_DIR/eval/<split>_metrics.json`` and
+``.csv``: per-step and averaged MSE, dynamic MSE, dynamic-cell MSE and IS, each with its standard
+error.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from dpocc.quiet import quiet_lightning
 
 __all__ = ["evaluate_baseline", "evaluate_run", "find_checkpoint", "main"]
 
-PAPER_EXTRAP_START = 5  # SPEC section 4: 5 input frames, 15 predicted
+PAPER_EXTRAP_START = 5  # 5 input frames, 15 predicted (docs/decisions.md, "Window length")
 
 
 def find_checkpoint(run_dir: Path, which: str = "best") -> Path:
@@ -93,7 +94,7 @@ def evaluate_run(
         checkpoint: ``best``, ``last`` or a checkpoint path.
         split: ``test`` or ``val``.
         data_root: dataset directory; defaults to the run's ``data.root``.
-        extrap_start: first recursively predicted frame (SPEC: 5); None for teacher forcing.
+        extrap_start: first recursively predicted frame (the paper: 5); None for teacher forcing.
         batch_size: evaluation batch size; defaults to the run's.
         accelerator: Lightning accelerator (``auto``, ``cpu``, ``gpu``).
         step_seconds: time between frames (10 Hz: 0.1 s), for the CSV's time column.

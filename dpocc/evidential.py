@@ -1,8 +1,9 @@
 """Dempster-Shafer algebra on evidential occupancy masses.
 
-Conventions (SPEC section 2): the frame of discernment is {O, F}. A mass tensor has shape
-``(..., 2, H, W)``; channel 0 is m(O) (occupied), channel 1 is m(F) (free), and the remaining
-mass m(Θ) = 1 - m(O) - m(F) is the unknown ("occluded") mass. All masses are unitless in [0, 1].
+Conventions (docs/decisions.md, "Mass tensors"): the frame of discernment is {O, F}. A mass tensor
+has shape ``(..., 2, H, W)``; channel 0 is m(O) (occupied), channel 1 is m(F) (free), and the
+remaining mass m(Θ) = 1 - m(O) - m(F) is the unknown ("occluded") mass. All masses are unitless in
+[0, 1].
 
 Every function is differentiable torch code. It also accepts numpy arrays, in which case the
 result is returned as a numpy array of the input's dtype.
@@ -120,7 +121,7 @@ def combine(
     return_conflict: bool = False,
     eps: float = DEFAULT_EPS,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-    """Dempster's rule of combination (SPEC section 2, paper eq. 1).
+    """Dempster's rule of combination (paper, eq. 1; docs/decisions.md, "Dempster combination").
 
     ``m_O = (a_O b_O + a_O b_Θ + a_Θ b_O) / (1 - K)`` and
     ``m_F = (a_F b_F + a_F b_Θ + a_Θ b_F) / (1 - K)`` with ``K = a_O b_F + a_F b_O``.
@@ -178,7 +179,8 @@ def renormalize(
 def discount(m: torch.Tensor, alpha: float | torch.Tensor) -> torch.Tensor:
     """Shafer discounting: ``m(A) -> alpha * m(A)`` for A in {O, F}; the rest goes to Θ.
 
-    The eOGM filter ages the previous posterior with ``alpha = 0.9`` (SPEC section 2).
+    The eOGM filter ages the previous posterior with ``alpha = 0.9`` (docs/decisions.md,
+    "Information aging").
 
     Args:
         m: masses ``(..., 2, H, W)``.

@@ -1,4 +1,4 @@
-"""One LightningModule for every network in ``conf/model/`` (SPEC section 6).
+"""One LightningModule for every network in ``conf/model/`` (docs/decisions.md, "Training").
 
 Stages:
 
@@ -8,7 +8,7 @@ Stages:
   are predicted recursively from the network's own predictions.
 
 The loss is :func:`dpocc.losses.forecast_loss`. For the double prong the fusion is unnormalized in
-training ("for training stability", SPEC section 2) and renormalized by ``1 - K`` for validation
+training ("for training stability", paper, IV-B) and renormalized by ``1 - K`` for validation
 and test. Validation and test metrics (:mod:`dpocc.metrics`) run on pignistic p(O) grids of the
 predicted frames, per horizon step.
 """
@@ -105,11 +105,11 @@ class OccupancyForecaster(L.LightningModule):
     Args:
         net: the network's config (a mapping with ``_target_``, instantiated here so a checkpoint
             alone rebuilds the module) or an ``nn.Module``.
-        sequence_length: frames per window ``T`` (20 in the paper, SPEC section 4).
+        sequence_length: frames per window ``T`` (20 in the paper).
         extrap_start: first frame predicted recursively (5 in stage 2), or None for teacher forcing.
-        alpha: weight of the full-eOGM loss term (10 in the paper, SPEC section 6).
+        alpha: weight of the full-eOGM loss term (10 in the paper).
         masked_weight: optional masked-loss weight for networks without a dynamic output.
-        lr: Adam learning rate (SPEC section 6: 1e-4 stage 1, 1e-5 stage 2 in the authors' code).
+        lr: Adam learning rate (1e-4 stage 1, 1e-5 stage 2 in the authors' code).
         weight_decay: Adam weight decay.
         train_fusion_normalized: normalize the double prong's fusion in training (paper: False).
         eval_fusion_normalized: normalize it for validation and test (paper: True).

@@ -8,7 +8,8 @@ Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. 
 ``--out``:
 
 - ``table1.md`` and ``table1.csv``: model, parameters, MSE x1e-2, dynamic MSE x1e-3, IS, each
-  mean +- standard error over the predicted steps (SPEC section 7), beside the paper's values;
+  mean +- standard error over the predicted steps (docs/decisions.md, "Standard errors"), beside the
+  paper's values;
 - ``figure4.png``: MSE, dynamic MSE and IS against prediction time, one curve per model, the
   legend beside the panels;
 - ``figure3_seq<i>.png``: qualitative strips of chosen test windows (inputs, ground truth and each
@@ -67,14 +68,14 @@ BASELINE_STYLE = {  # dashed and grey, so that the networks stand out in Figure 
     "vacuous": {"color": "0.7", "marker": "x"},
 }
 
-# Table I of the paper (SPEC section 7): params, MSE x1e-2, dynamic MSE x1e-3, IS.
+# Table I of the paper (docs/decisions.md, "Table I"): params, MSE x1e-2, dynamic MSE x1e-3, IS.
 PAPER_TABLE = {
     "DoubleProng": ("1.8M", 3.17, 2.03, 5.86),
     "MIM": ("6.8M", 3.41, 2.23, 6.86),
     "PredRNNpp": ("1.8M", 3.45, 2.38, 7.08),
     "PredNet": ("1.2M", 3.50, 2.53, 7.58),
 }
-FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (SPEC section 7)
+FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (paper, Figure 3)
 
 
 def _result_path(run: Path, split: str, baseline: bool) -> Path:

@@ -4,7 +4,7 @@
 # (+2.0%); the per-pixel peephole weights of MIM-N and MIM-S (12 * 32 * 128 * 128) are most of
 # them. size=demo (hidden 8, on the 32 x 32 grid of make demo): 135,546 released, 139,786 printed.
 _target_: dpocc.models.MIM
-height: 128                       # SPEC section 1: grid cells; must match the data grid
+height: 128                       # grid cells; must match the data grid
 width: 128
 n_layers: 3
 hidden_channels: 32
@@ -15,7 +15,8 @@ kernel_size: 3
 variant: released
 channels_last: true               # execution only: NHWC convolutions, same function
 # Execution only: recompute each step in the backward pass; keeps the batch-4 CPU peak well under
-# 12 GB (a public port needs 22 GB, SPEC section 5; docs/models.md, "Memory").
+# 12 GB (a public port needs 22 GB; docs/decisions.md, "Memory of the recurrent baselines";
+# docs/models.md, "Memory").
 checkpoint: true
 # Output head: residual (default) corrects the log-masses of the latest frame and starts as
 # persistence, never stuck at zero gradient; paper is the authors' relu/clip projection of the raw

@@ -4,8 +4,8 @@
 # (-1.2%). size=demo (hidden 8, 3x3): 38,282 released, 41,002 printed.
 _target_: dpocc.models.PredRNNpp
 n_layers: 3                       # paper: baselines reduced to 3 layers
-hidden_channels: 32               # SPEC section 5
-kernel_size: 5                    # SPEC section 5
+hidden_channels: 32               # docs/decisions.md, "Recurrent baselines"
+kernel_size: 5                    # docs/decisions.md, "Recurrent baselines"
 # released: the authors' released equations (output gate reads H_{t-1}, g' does not read M, 1x1
 # convolution over [C, M]); paper: the printed equations. docs/models.md, "PredRNN++".
 variant: released

@@ -1,7 +1,8 @@
 """The eOGM pipeline: Frames -> ground removal -> measurement grids -> fusion -> dynamic masks.
 
-SPEC sections 1-3. Masses are ``(..., 2, H, W)`` with channel 0 = m(O), channel 1 = m(F); grids
-are indexed ``[row = y, col = x]`` with the ego vehicle at the centre.
+See docs/decisions.md, "Coordinates and grid", "Evidential masses" and "eOGM generation". Masses are
+``(..., 2, H, W)`` with channel 0 = m(O), channel 1 = m(F); grids are indexed ``[row = y, col = x]``
+with the ego vehicle at the centre.
 """
 
 from dpocc.eogm.fusion import TemporalFilter, warp_masses

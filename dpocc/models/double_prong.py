@@ -1,13 +1,13 @@
-"""The double-prong network (paper section III-C, SPEC section 5).
+"""The double-prong network (paper, III-C; docs/decisions.md, "Double prong").
 
 The input eOGMs are split by the dynamic mask ``M_d`` into static eOGMs ``m * (1 - M_d)`` and
-dynamic eOGMs ``m * M_d`` (SPEC section 3 step 7; :func:`dpocc.evidential.split_static_dynamic`). A
-static prong, PredNet with stack sizes ``(2, 48, 96)``, predicts the static eOGMs; a dynamic
-prong, PredNet ``(2, 48)`` with a 2-dilated second layer, predicts the dynamic eOGMs. The two
-predictions of the same frame are fused with Dempster's rule (:func:`dpocc.evidential.combine`)
-into the full eOGM prediction.
+dynamic eOGMs ``m * M_d`` (:func:`dpocc.evidential.split_static_dynamic`). A static prong, PredNet
+with stack sizes ``(2, 48, 96)``, predicts the static eOGMs; a dynamic prong, PredNet ``(2, 48)``
+with a 2-dilated second layer, predicts the dynamic eOGMs. The two predictions of the same frame are
+fused with Dempster's rule (:func:`dpocc.evidential.combine`) into the full eOGM prediction.
 
-Parameters: static prong 1,603,198, dynamic prong 275,518, total 1,878,716 (SPEC section 5).
+Parameters: static prong 1,603,198, dynamic prong 275,518, total 1,878,716 (docs/decisions.md,
+"Parameter counts").
 
 Training uses the unnormalized fusion (``normalize=False``: the numerators of Dempster's rule
 without the division by ``1 - K``, "for training stability" [paper]); evaluation renormalizes
@@ -35,11 +35,11 @@ class DoubleProng(Forecaster):
 
     Args:
         static_stack_sizes, dynamic_stack_sizes: ``stack_sizes`` of the two prongs
-            (SPEC section 5: ``(2, 48, 96)`` and ``(2, 48)``).
+            (``(2, 48, 96)`` and ``(2, 48)``).
         static_r_stack_sizes, dynamic_r_stack_sizes: their ``r_stack_sizes`` (None: equal to
             the stack sizes).
-        static_dilation, dynamic_dilation: per-layer dilation of each prong (SPEC section 5:
-            the dynamic prong's second layer is 2-dilated); see :mod:`dpocc.models.prednet` for
+        static_dilation, dynamic_dilation: per-layer dilation of each prong (the dynamic
+            prong's second layer is 2-dilated); see :mod:`dpocc.models.prednet` for
             which convolutions it applies to.
         kernel_size: filter size of every convolution (3).
         normalize: default of :meth:`forward`'s ``normalize``: False (training) returns the
