@@ -64,7 +64,8 @@ def generate() -> None:
 def config_groups(config_name: str, conf_dir: str | Path = CONF_PATH) -> dict[str, str | None]:
     """The config groups a primary config reads: group -> default option, in the order of its
     defaults list. Entries whose option is an interpolation (``model_size@model:
-    ${size}/${model}``, picked by other choices) are not groups a user sets and are left out."""
+    ${size}/${model}``, picked by other choices) are not groups a user sets and are left out, and
+    so are Hydra's own (``hydra/...``: how Hydra runs, not what the entry point reads)."""
     defaults = OmegaConf.to_container(OmegaConf.load(Path(conf_dir) / f"{config_name}.yaml"))
     groups: dict[str, str | None] = {}
     for entry in defaults.get("defaults", []):
@@ -74,7 +75,9 @@ def config_groups(config_name: str, conf_dir: str | Path = CONF_PATH) -> dict[st
             if isinstance(option, str) and "${" in option:
                 continue
             group = key.split("@")[0].removeprefix("override ").removeprefix("optional ")
-            groups[group.strip().lstrip("/")] = option
+            group = group.strip().lstrip("/")
+            if not group.startswith("hydra/"):
+                groups[group] = option
     return groups
 
 
