@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import pytest
 from hydra.core.hydra_config import HydraConfig
@@ -224,7 +223,7 @@ def test_two_job_sweep_through_submitit_local(toy_dataset, tmp_path):
         metrics = json.loads((run / "metrics.json").read_text())
         assert metrics["alpha"] == alpha and 0 <= metrics["val"]["mse"]["mean"] <= 1
         assert OmegaConf.load(run / "config.yaml").loss.alpha == alpha
-        assert Path(metrics["last_checkpoint"]).parent.parent == run
+        assert (run / metrics["last_checkpoint"]).is_file()  # relative to the run directory
         events = list((run / "tb").glob("events.out.tfevents.*"))
         assert events
         pids |= {e.name.split(".")[-2] for e in events}  # events.out.tfevents.<t>.<host>.<pid>.<n>

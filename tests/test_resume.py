@@ -414,6 +414,7 @@ def test_run_directory_and_metrics_json(reference):
         "checkpoints",
         "config.yaml",
         "metrics.json",
+        "overrides.yaml",
         "tb",
     ]  # no .hydra/, no empty train.log
     metrics = _strict_json(reference / "metrics.json")  # NaN would be refused

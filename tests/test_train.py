@@ -344,13 +344,11 @@ def test_ddp_inside_multirun_is_refused(toy_dataset, tmp_path):
         ],
         tmp_path,
     )
-    assert res.returncode == 2
+    assert res.returncode == 1
     # one line, no traceback
-    assert (
-        res.stderr.strip()
-        .splitlines()[-1]
-        .startswith("dpocc.train: error: DDP inside a Hydra multirun is refused")
-    )
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith("dpocc.train: error: job 0 (")  # the job's overrides, then the error
+    assert "): DDP inside a Hydra multirun is refused" in last
     assert "Traceback" not in res.stderr
 
 
