@@ -20,11 +20,21 @@ from collections.abc import Iterator
 __all__ = [
     "ConfigError",
     "DpoccError",
+    "ErrorExit",
     "NonFiniteWeightsError",
     "full_error",
     "one_line",
     "one_line_errors",
 ]
+
+
+class ErrorExit(SystemExit):
+    """Exit status 1 after a one-line error was printed; ``message`` is that line's message (a
+    sweeper records it as the trial's error)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(1)
+        self.message = message
 
 
 class DpoccError(Exception):
@@ -87,4 +97,4 @@ def one_line_errors(prog: str, context: str | None = None) -> Iterator[None]:
         where = f"{context}: " if context else ""
         sys.stdout.flush()
         print(f"{prog}: error: {where}{one_line(exc)}", file=sys.stderr, flush=True)
-        raise SystemExit(1) from None
+        raise ErrorExit(f"{where}{one_line(exc)}") from None

@@ -134,7 +134,7 @@ def test_an_interrupted_search_resumes_the_same_study(toy_dataset, tmp_path):
         args, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
     deadline = time.monotonic() + 300
-    while not list(sweep.glob("1_*/.hydra")) and proc.poll() is None:
+    while not [d for d in sweep.glob("1_*") if d.is_dir()] and proc.poll() is None:
         assert time.monotonic() < deadline, "the second trial never started"
         time.sleep(0.2)
     assert proc.poll() is None, proc.stderr.read()[-3000:]

@@ -301,8 +301,15 @@ class OptunaSweeper(Sweeper):
                 overrides.append(trial_overrides)
             try:
                 results = self._launch(trials, overrides)
-            except BaseException:
-                self._recover_interrupted(study, [t.number for t in trials])
+            except BaseException as stop:
+                # A job that printed a one-line config or data error exits with its message
+                # (dpocc.errors.ErrorExit): that trial failed, and the search stops. Anything
+                # else (Ctrl-C, a signal's exit) interrupted the batch: its trials run again.
+                message = getattr(stop, "message", None)
+                if isinstance(stop, SystemExit) and message is not None and len(trials) == 1:
+                    self._fail(study, trials[0], message)
+                else:
+                    self._recover_interrupted(study, [t.number for t in trials])
                 self._write_outputs(study, sweep_dir)
                 raise
             errors = [self._tell(study, t, r) for t, r in zip(trials, results, strict=True)]
@@ -336,7 +343,6 @@ class OptunaSweeper(Sweeper):
 
     def _tell(self, study: Any, trial: Any, ret: JobReturn) -> BaseException | str | None:
         """Record a job's result in the study; return its error (None when it completed)."""
-        from optuna.trial import TrialState
 
         if ret.hydra_cfg is not None:
             trial.set_user_attr("job_dir", str(ret.hydra_cfg.hydra.runtime.output_dir))
@@ -353,12 +359,18 @@ class OptunaSweeper(Sweeper):
                 if not math.isfinite(value):
                     error = f"the task returned {value}"
         if error is not None:
-            trial.set_user_attr("error", str(error)[:500])
-            study.tell(trial, state=TrialState.FAIL)
-            log.warning(f"trial {trial.number} failed: {error}")
+            self._fail(study, trial, error)
         else:
             study.tell(trial, value)
         return error
+
+    def _fail(self, study: Any, trial: Any, error: BaseException | str) -> None:
+        """Record ``trial`` as failed with its error."""
+        from optuna.trial import TrialState
+
+        trial.set_user_attr("error", str(error)[:500])
+        study.tell(trial, state=TrialState.FAIL)
+        log.warning(f"trial {trial.number} failed: {error}")
 
     # -- outputs ---------------------------------------------------------------------------
 
