@@ -198,6 +198,7 @@ def test_ddp_under_the_slurm_launcher_needs_one_task_per_device(
         assert refusal is not None and re.search(match, refusal), refusal
 
 
+@pytest.mark.slow  # two submitit processes, each a training
 def test_two_job_sweep_through_submitit_local(toy_dataset, tmp_path):
     """Each job runs in its own process started by submitit and gets its own run directory,
     config, metrics and TensorBoard events."""

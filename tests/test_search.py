@@ -124,6 +124,7 @@ def test_two_trials_search_alpha_on_the_metric_the_config_names(toy_dataset, tmp
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2
 
 
+@pytest.mark.slow  # about a minute: two searches, one stopped by Ctrl-C
 def test_an_interrupted_search_resumes_the_same_study(toy_dataset, tmp_path):
     """Ctrl-C during the second trial, then the same command: the first trial is kept, the
     interrupted one runs again under a new number, and the study reaches n_trials."""
