@@ -323,8 +323,8 @@ def _leaves(cfg: DictConfig | dict, prefix: str = "") -> dict[str, Any]:
 
 
 def _comparable(cfg: DictConfig) -> DictConfig:
-    """``cfg`` with ``run_dir`` and ``resume`` set to placeholders (paths under the run compare
-    equal wherever it is)."""
+    """``cfg`` with ``run_dir`` replaced by the fixed token ``<run_dir>`` and ``resume`` cleared,
+    so that paths under the run compare equal wherever the run directory lies."""
     cfg = cfg.copy()
     OmegaConf.set_struct(cfg, False)
     cfg.run_dir = "<run_dir>"
