@@ -12,8 +12,12 @@ Layout of a dataset directory (written by ``python -m dpocc.generate``)::
 A segment directory is written under a temporary name and renamed into place when complete, and
 the manifest is replaced atomically at the end of a run: an interrupted run never leaves a
 half-written shard under a final name, and a re-run resumes by skipping the segments already
-done. :class:`ShardDataset` opens shards with ``np.load(mmap_mode="r")`` and checks each one
-(size, array header, checksum, values) the first time it is used; a broken shard raises
+done. Temporary names carry the writer's process id and machine (``.tmp-<pid>@<host>-...``): a
+run removes those of its machine's dead processes, and those of another machine (jobs sharing the
+directory, ``dpocc.generate shard=i/n``) only once they are :data:`FOREIGN_STALE_S` old.
+
+:class:`ShardDataset` opens shards with ``np.load(mmap_mode="r")`` and checks each one (size,
+array header, checksum, values) the first time it is used; a broken shard raises
 :class:`ShardError` naming the file (and the frame, for a bad value), and the other segments stay
 readable. Valid values: finite masses with ``m(O) >= 0``, ``m(F) >= 0``, ``m(O) + m(F) <= 1``
 (within :data:`MASS_TOLERANCE`), a mask of 0 and 1, finite poses.
@@ -34,6 +38,8 @@ import json
 import os
 import re
 import shutil
+import socket
+import time
 import uuid
 import warnings
 import zlib
@@ -48,6 +54,7 @@ from torch.utils.data import Dataset
 from dpocc.errors import DpoccError
 
 __all__ = [
+    "FOREIGN_STALE_S",
     "FORMAT",
     "FORMAT_VERSION",
     "MANIFEST_NAME",
@@ -85,6 +92,10 @@ SPLITS = ("train", "val", "test")
 ARRAYS = {"masses": "float16", "mask": "uint8", "poses": "float64"}
 _TMP_PREFIX = ".tmp-"
 _OLD_PREFIX = ".old-"
+_TMP_RE = re.compile(r"\.(?:tmp|old)-(\d+)(?:@([0-9a-f]{8}))?-")
+FOREIGN_STALE_S = 3600.0
+"""Age (seconds since its last change) after which a temporary of another machine's writer is
+removed: its process cannot be checked from here, and a segment's files take seconds to write."""
 
 
 MASS_TOLERANCE = 2.0**-10
@@ -145,8 +156,17 @@ def _file_crc32(path: Path) -> int:
     return crc & 0xFFFFFFFF
 
 
+def _host_tag() -> str:
+    """8 hex digits naming this machine in temporary names."""
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
+def _temporary_name(prefix: str, name: str) -> str:
+    return f"{prefix}{os.getpid()}@{_host_tag()}-{uuid.uuid4().hex[:8]}-{name}"
+
+
 def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f"{_TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}-{path.name}")
+    tmp = path.with_name(_temporary_name(_TMP_PREFIX, path.name))
     with open(tmp, "w") as f:
         json.dump(obj, f, sort_keys=True, indent=1, allow_nan=False)
         f.write("\n")
@@ -181,18 +201,30 @@ def _pid_alive(pid: int) -> bool:
 def remove_stale_temporaries(root: str | Path) -> list[Path]:
     """Delete temporary shard directories / files left by dead writer processes.
 
+    A temporary of this machine is removed when its process is dead (or is this one); one of
+    another machine (a directory shared by jobs on several machines) when it has not changed for
+    :data:`FOREIGN_STALE_S` seconds, since the process that writes it cannot be checked from here.
+
     Returns:
         The paths removed.
     """
     removed: list[Path] = []
+    host = _host_tag()
     for folder in (Path(root), Path(root) / SEGMENTS_DIR):
         if not folder.is_dir():
             continue
         for p in folder.iterdir():
             if not p.name.startswith((_TMP_PREFIX, _OLD_PREFIX)):
                 continue
-            m = re.match(r"\.(?:tmp|old)-(\d+)-", p.name)
-            if m and _pid_alive(int(m.group(1))) and int(m.group(1)) != os.getpid():
+            m = _TMP_RE.match(p.name)
+            if m and m.group(2) is not None and m.group(2) != host:
+                try:
+                    age = time.time() - p.lstat().st_mtime
+                except FileNotFoundError:  # renamed into place or removed meanwhile
+                    continue
+                if age < FOREIGN_STALE_S:
+                    continue
+            elif m and _pid_alive(int(m.group(1))) and int(m.group(1)) != os.getpid():
                 continue
             if p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
@@ -260,7 +292,7 @@ def write_segment(
     seg_root.mkdir(parents=True, exist_ok=True)
     dirname = segment_dir_name(name)
     final = seg_root / dirname
-    tmp = seg_root / f"{_TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}-{dirname}"
+    tmp = seg_root / _temporary_name(_TMP_PREFIX, dirname)
     tmp.mkdir()
     try:
         files = {
@@ -283,7 +315,7 @@ def write_segment(
         }
         _write_json_atomic(tmp / SEGMENT_RECORD, record)
         if final.exists():
-            old = seg_root / f"{_OLD_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}-{dirname}"
+            old = seg_root / _temporary_name(_OLD_PREFIX, dirname)
             os.rename(final, old)
             os.rename(tmp, final)
             shutil.rmtree(old, ignore_errors=True)

@@ -336,6 +336,39 @@ def test_stale_temporaries_of_dead_writers_are_removed(tmp_path):
         alive.wait()
 
 
+def test_temporaries_of_another_machine_are_kept_until_stale(tmp_path):
+    """A directory shared by jobs on several machines: a writer's process id means nothing on
+    another machine, so its temporaries are left alone until FOREIGN_STALE_S old."""
+    import os
+    import time
+
+    from dpocc.shards import (
+        _TMP_RE,
+        FOREIGN_STALE_S,
+        _host_tag,
+        _temporary_name,
+        remove_stale_temporaries,
+    )
+
+    seg = tmp_path / "segments"
+    seg.mkdir()
+    other = "0123abcd" if _host_tag() != "0123abcd" else "4567cdef"
+    dead_pid = 2**22 + 12345  # above Linux's pid_max: no such process here
+    fresh = seg / f".tmp-{dead_pid}@{other}-abcd1234-a"
+    stale = seg / f".tmp-{dead_pid}@{other}-abcd1234-b"
+    mine = seg / f".tmp-{dead_pid}@{_host_tag()}-abcd1234-c"
+    for p in (fresh, stale, mine):
+        p.mkdir()
+    old = time.time() - FOREIGN_STALE_S - 10
+    os.utime(stale, (old, old))
+    removed = remove_stale_temporaries(tmp_path)
+    assert sorted(p.name for p in removed) == sorted([mine.name, stale.name])
+    assert [p.name for p in seg.iterdir()] == [fresh.name]
+    # This process names its temporaries with its pid and machine.
+    m = _TMP_RE.match(_temporary_name(".tmp-", "e"))
+    assert m and int(m.group(1)) == os.getpid() and m.group(2) == _host_tag()
+
+
 def _rewrite_shard(root, segment, key, array):
     """Replace a shard file by ``array`` and record its size and checksum in the manifest, as a
     faulty writer would: the checksum is valid, only the values are bad."""
