@@ -15,6 +15,14 @@ overwrite: false
 workers: 0
 # rich progress bar on stderr.
 progress: true
+# One generation split across jobs sharing out_dir (a SLURM array, a multirun; docs/cluster.md,
+# "Generating a dataset on many machines"). shard=i/n: this job is job i of n (0-based) and
+# generates the segments whose index in the source's order is i modulo n; it writes no manifest
+# and prints the command that finishes the dataset. null: every segment, then the manifest.
+shard: null
+# true: generate nothing; check that every segment is there, sound and made with these settings
+# (the jobs' overrides, without shard), then write the manifest, the same as an unsplit run's.
+merge: false
 
 # Sequences and splits (docs/decisions.md, "Sequences and splits").
 dataset:

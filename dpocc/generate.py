@@ -5,6 +5,8 @@ Examples::
     python -m dpocc.generate                                  # conf/generate.yaml defaults
     python -m dpocc.generate source.num_segments=4 grid=small out_dir=data/sim-small workers=2
     python -m dpocc.generate overwrite=true                   # regenerate everything
+    python -m dpocc.generate source.num_segments=100 shard=0/4   # job 0 of 4 (also 1/4, 2/4, 3/4)
+    python -m dpocc.generate source.num_segments=100 merge=true  # then: the manifest
 
 Each segment of the source runs through the eOGM pipeline (:mod:`dpocc.eogm`) with one filter
 over the whole segment, and is written as shards (:mod:`dpocc.shards`). Finished segments of an
@@ -12,6 +14,17 @@ earlier, interrupted run with the same settings are checked and skipped; the man
 windows, statistics) is written last. Segments run in parallel in ``workers`` spawned processes
 (0: in this process); the output does not depend on the number of workers. Workers end with
 the process that started them, even when it is killed (``kill -9``).
+
+One generation can be split across jobs (a SLURM array, a multirun; docs/cluster.md,
+"Generating a dataset on many machines") that share ``out_dir``: ``shard=i/n`` makes this job
+the ``i``-th of ``n`` (0-based); it takes the segments whose index in the source's order is ``i``
+modulo ``n``, resumes as above, writes those segments only (no manifest) and prints the command
+that finishes the dataset: the same overrides without ``shard``, with ``merge=true``. That merge
+generates nothing: it checks that every segment of the configuration is there, sound and made with
+the same settings (the segment settings hash of ``segment.json``), refuses in one line naming the
+missing, mismatching or broken segments, and writes the manifest, byte for byte the one a single
+run writes. A manifest is only ever written by a run that holds every segment (an unsplit run or
+the merge), atomically.
 
 A split left without windows (e.g. no run of frames with moving objects long enough for a
 training window) is reported with a warning and the numbers; ``dpocc.train`` refuses such a
@@ -25,11 +38,13 @@ import concurrent.futures as cf
 import json
 import multiprocessing
 import os
+import re
+import shlex
 import sys
 import threading
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +69,15 @@ from dpocc.shards import (
     write_segment,
 )
 
-__all__ = ["DEFAULT_DATASET", "generate", "generate_dataset", "main"]
+__all__ = [
+    "DEFAULT_DATASET",
+    "generate",
+    "generate_dataset",
+    "main",
+    "merge_command",
+    "parse_shard",
+    "shard_segments",
+]
 
 DEFAULT_DATASET: dict[str, Any] = {
     "sequence_length": 20,
@@ -127,6 +150,39 @@ def _die_with_parent(parent: int, poll_s: float = 0.2) -> None:
     threading.Thread(target=watch, name="dpocc-parent-watch", daemon=True).start()
 
 
+def parse_shard(value: Any) -> tuple[int, int] | None:
+    """The ``shard`` setting ``"i/n"`` (job ``i`` of ``n``, 0-based) as ``(i, n)``.
+
+    None (or ``(i, n)`` already) is accepted as is.
+
+    Raises:
+        ConfigError: naming the field and the value, for anything but ``0 <= i < n``.
+    """
+    if value is None:
+        return None
+    text = "/".join(map(str, value)) if isinstance(value, tuple | list) else str(value)
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if m is None or not int(m.group(1)) < int(m.group(2)):
+        raise ConfigError(
+            f"shard must be 'i/n', job i of n jobs with 0 <= i < n (e.g. shard=0/4), got {text!r}"
+        )
+    return int(m.group(1)), int(m.group(2))
+
+
+def shard_segments(names: Sequence[str], shard: tuple[int, int] | None) -> list[str]:
+    """The segments job ``shard = (i, n)`` generates: those whose index in ``names`` (the source's
+    order) is ``i`` modulo ``n``; all of them for None."""
+    if shard is None:
+        return list(names)
+    i, n = shard
+    return [name for k, name in enumerate(names) if k % n == i]
+
+
+def _listed(names: Sequence[str], limit: int = 8) -> str:
+    shown = ", ".join(names[:limit])
+    return shown + (f" ... and {len(names) - limit} more" if len(names) > limit else "")
+
+
 def _check_dataset_settings(dataset: Mapping[str, Any]) -> dict[str, Any]:
     merged = json.loads(json.dumps(DEFAULT_DATASET))
     for key, value in dict(dataset or {}).items():
@@ -185,8 +241,10 @@ def generate_dataset(
     workers: int = 0,
     overwrite: bool = False,
     progress: bool = False,
+    shard: tuple[int, int] | str | None = None,
+    merge: bool = False,
 ) -> dict[str, Any]:
-    """Generate (or complete) a dataset.
+    """Generate (or complete) a dataset, or this job's part of it, or merge the parts.
 
     Args:
         source: a Frame source (``segment_names()``, ``frames(name)``); picklable when
@@ -199,20 +257,38 @@ def generate_dataset(
         source_settings: JSON-ready description of the source (its config), part of the
             settings hash: a dataset is only resumed with the same source settings.
         workers: worker processes (spawned); 0 processes the segments in this process.
-        overwrite: regenerate every segment and the manifest.
+        overwrite: regenerate every segment and the manifest (with ``shard``: this job's
+            segments, and the manifest is removed).
         progress: show a rich progress bar (on stderr).
+        shard: ``(i, n)`` or ``"i/n"``: generate only the segments of job ``i`` of ``n``
+            (:func:`shard_segments`) and write no manifest.
+        merge: generate nothing; check that every segment is there, sound and made with these
+            settings, and write the manifest.
 
     Returns:
-        A summary: ``out_dir``, ``manifest`` (path), ``segments``, ``generated``, ``skipped``,
-        ``frames``, ``windows`` (per split), ``stats`` (dataset totals).
+        A summary: ``out_dir``, ``manifest`` (path; None for a shard), ``segments`` (this run's:
+        all of them, or the shard's), ``total_segments``, ``generated``, ``skipped``,
+        ``frames``, ``shard``; without a shard also ``windows`` (per split), ``empty_splits``,
+        ``stats`` (dataset totals).
 
     Raises:
+        ConfigError: a bad ``workers``, ``shard`` or dataset setting, or ``merge`` with ``shard``
+            or ``overwrite``.
         ShardError: when the directory holds a manifest or segments made with other settings
-            (and ``overwrite`` is false).
+            (and ``overwrite`` is false); for ``merge``, when a segment is missing, broken or
+            made with other settings (all of them named in one line).
         RuntimeError: when a segment fails; the segments finished so far are kept.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 0:
         raise ConfigError(f"workers must be a non-negative integer, got {workers!r}")
+    shard = parse_shard(shard)
+    if merge and shard is not None:
+        raise ConfigError(
+            f"merge=true writes the manifest of the whole dataset: give it without "
+            f"shard={shard[0]}/{shard[1]} (the same overrides as the jobs otherwise)"
+        )
+    if merge and overwrite:
+        raise ConfigError("merge=true generates nothing: it cannot be given with overwrite=true")
     dataset = _check_dataset_settings(dataset or {})
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
@@ -247,32 +323,42 @@ def generate_dataset(
                 f"another out_dir"
             )
 
+    mine = shard_segments(names, shard)
     records: dict[str, dict[str, Any]] = {}
     todo: list[str] = []
-    for name in names:
+    other: dict[str, str] = {}  # merge: segments made with other settings, and how
+    broken: dict[str, str] = {}  # merge: broken segments, and what is wrong
+    for name in mine:
         rec = None if overwrite else read_segment_record(root, name)
         if rec is None:
             todo.append(name)
             continue
         if rec.get("segment_hash") != segment_hash:
             path = root / SEGMENTS_DIR / segment_dir_name(name) / SEGMENT_RECORD
-            old_settings = rec.get("settings", {})
+            diff = settings_diff(rec.get("settings", {}), seg_settings)
+            if merge:
+                other[name] = diff
+                continue
             raise ShardError(
-                f"{path}: segment {name!r} was made with other settings "
-                f"({settings_diff(old_settings, seg_settings)}); use overwrite=true or another "
-                f"out_dir"
+                f"{path}: segment {name!r} was made with other settings ({diff}); use "
+                f"overwrite=true or another out_dir"
             )
         try:
             check_segment(root, rec)
         except ShardError as exc:
+            if merge:
+                broken[name] = str(exc)
+                continue
             warnings.warn(f"regenerating a broken segment: {exc}", stacklevel=2)
             todo.append(name)
             continue
         records[name] = rec
+    if merge and (todo or other or broken):
+        _refuse_merge(root, names, todo, other, broken)
 
     job_args = (grid.to_dict(), eogm.to_dict(), str(root), segment_hash, seg_settings)
     with _progress(progress) as bar:
-        task = bar.add_task("eOGMs", total=len(names), completed=len(names) - len(todo))
+        task = bar.add_task("eOGMs", total=len(mine), completed=len(mine) - len(todo))
         if workers == 0:
             for name in todo:
                 bar.update(task, description=f"eOGMs {name}")
@@ -304,6 +390,18 @@ def generate_dataset(
                     raise
         bar.update(task, description="eOGMs")
 
+    summary: dict[str, Any] = {
+        "out_dir": str(root),
+        "manifest": None,
+        "segments": len(mine),
+        "total_segments": len(names),
+        "generated": len(todo),
+        "skipped": len(mine) - len(todo),
+        "frames": int(sum(r["frames"] for r in records.values())),
+        "shard": shard,
+    }
+    if shard is not None:  # a part of the dataset: the merge writes the manifest
+        return summary
     manifest = build_manifest(
         [records[n] for n in names],
         settings=settings,
@@ -317,16 +415,45 @@ def generate_dataset(
         refused = " (dpocc.train refuses a dataset without it)" if split != "test" else ""
         warnings.warn(f"{root}: the {split} split has no windows{refused}: {reason}", stacklevel=2)
     return {
-        "out_dir": str(root),
+        **summary,
         "manifest": str(path),
-        "segments": len(names),
-        "generated": len(todo),
-        "skipped": len(names) - len(todo),
-        "frames": int(sum(r["frames"] for r in records.values())),
         "windows": dict(manifest["counts"]),
         "empty_splits": empty,
         "stats": manifest["stats"],
     }
+
+
+def _refuse_merge(
+    root: Path,
+    names: Sequence[str],
+    missing: Sequence[str],
+    other: Mapping[str, str],
+    broken: Mapping[str, str],
+) -> None:
+    """Raise the one-line ShardError of a merge that finds segments missing, made with other
+    settings, or broken (named in the source's order)."""
+    parts = []
+    if missing:
+        parts.append(
+            f"{len(missing)} missing (their jobs have not finished, or failed: run them again): "
+            f"{_listed(missing)}"
+        )
+    if other:
+        first = next(iter(other))
+        parts.append(
+            f"{len(other)} made with other settings (the jobs' overrides differ from these; "
+            f"{first}: {other[first]}): {_listed(list(other))}"
+        )
+    if broken:
+        first = next(iter(broken))
+        parts.append(
+            f"{len(broken)} broken (run their jobs again: they regenerate them; {broken[first]}): "
+            f"{_listed(list(broken))}"
+        )
+    raise ShardError(
+        f"{root}: merge=true refused, no manifest written: of the {len(names)} segments, "
+        + "; ".join(parts)
+    )
 
 
 def print_summary(summary: Mapping[str, Any], file: Any = None) -> None:
@@ -367,6 +494,50 @@ def print_summary(summary: Mapping[str, Any], file: Any = None) -> None:
     console.print(f"manifest: {summary['manifest']}")
 
 
+_NOT_IN_MERGE = ("shard", "merge", "overwrite")
+
+
+def merge_command(overrides: Sequence[str] | None = None) -> str:
+    """The command that finishes a dataset generated by ``shard=i/n`` jobs.
+
+    Args:
+        overrides: a job's command-line overrides (Hydra's task overrides, and
+            ``hydra.searchpath``); None: those of the running Hydra job, if any.
+
+    Returns:
+        ``python -m dpocc.generate <the overrides without shard / overwrite> merge=true``.
+    """
+    if overrides is None:
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            hc = HydraConfig.get()
+            overrides = [o for o in hc.overrides.hydra if o.startswith("hydra.searchpath=")]
+            overrides += list(hc.overrides.task)
+        except (ImportError, ValueError):  # not inside a Hydra job (a composed config)
+            return "python -m dpocc.generate <this job's overrides without shard=...> merge=true"
+    kept = [o for o in overrides if o.lstrip("+~").split("=", 1)[0] not in _NOT_IN_MERGE]
+    return shlex.join(["python", "-m", "dpocc.generate", *kept, "merge=true"])
+
+
+def print_shard_summary(summary: Mapping[str, Any], command: str, file: Any = None) -> None:
+    """What a ``shard=i/n`` job did, and the command that finishes the dataset."""
+    i, n = summary["shard"]
+    out = file or sys.stdout
+    print(
+        f"shard {i}/{n}: {summary['segments']} of the {summary['total_segments']} segments "
+        f"(those with index % {n} == {i}): {summary['generated']} generated, "
+        f"{summary['skipped']} already done, {summary['frames']} frames, in {summary['out_dir']}",
+        file=out,
+    )
+    print(
+        "No manifest written (this job wrote its segments only). Once every job has finished, "
+        "write it with:",
+        file=out,
+    )
+    print(f"  {command}", file=out, flush=True)
+
+
 def generate(cfg: Any) -> dict[str, Any]:
     """Run a generation from a composed config (``conf/generate.yaml``)."""
     from hydra.utils import instantiate
@@ -392,9 +563,21 @@ def generate(cfg: Any) -> dict[str, Any]:
         workers=int(container.get("workers", 0)),
         overwrite=bool(container.get("overwrite", False)),
         progress=bool(container.get("progress", True)),
+        shard=container.get("shard"),
+        merge=_flag(container, "merge"),
     )
-    print_summary(summary)
+    if summary["shard"] is not None:
+        print_shard_summary(summary, merge_command())
+    else:
+        print_summary(summary)
     return summary
+
+
+def _flag(container: Mapping[str, Any], key: str) -> bool:
+    value = container.get(key, False)
+    if not isinstance(value, bool):
+        raise ConfigError(f"{key} must be true or false, got {value!r}")
+    return value
 
 
 def main() -> None:

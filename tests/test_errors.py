@@ -46,6 +46,17 @@ def _commands(tmp: Path) -> dict[str, tuple[list[str], str]]:
             ],
             "dpocc.generate: error: dataset.sequence_length must be a positive integer, got 0",
         ),
+        "generate-shard": (
+            [
+                "dpocc.generate",
+                "grid=tiny",
+                "shard=3/2",
+                f"out_dir={tmp / 'data'}",
+                f"hydra.run.dir={tmp / 'gen'}",
+            ],
+            "dpocc.generate: error: shard must be 'i/n', job i of n jobs with 0 <= i < n (e.g. "
+            "shard=0/4), got '3/2'",
+        ),
         "evaluate": (
             ["dpocc.evaluate", str(tmp / "not_a_run")],
             f"dpocc.evaluate: error: {tmp / 'not_a_run'}: no config.yaml; is this a dpocc "
@@ -60,7 +71,7 @@ def _commands(tmp: Path) -> dict[str, tuple[list[str], str]]:
     }
 
 
-@pytest.mark.parametrize("entry", ["train", "generate"])
+@pytest.mark.parametrize("entry", ["train", "generate", "generate-shard"])
 def test_a_config_or_data_error_is_one_line_on_stderr(tmp_path, entry):
     args, line = _commands(tmp_path)[entry]
     res = _run(args, tmp_path)
