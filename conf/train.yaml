@@ -27,6 +27,10 @@ threads: auto
 run_dir: ${hydra:runtime.output_dir}
 # Stage 2 starts from a stage-1 checkpoint: network weights only.
 init_from: null
+# Train several stages in one job, e.g. stages=[one_step,recursive]: each in <run_dir>/<stage>/,
+# each after the first from the previous one's best checkpoint (dpocc.train.train_stages). In a
+# -m sweep every job trains both stages; run again into the same directory, a job resumes.
+stages: null
 # Continue a stopped run: its directory (the newest of checkpoints/last.ckpt and
 # interrupted.ckpt is used) or one checkpoint file in it. Every setting comes from the run's
 # config.yaml; overrides may change only the number of epochs and how this machine runs it
@@ -74,4 +78,4 @@ hydra:
     config:
       override_dirname:
         # values with a "/" would make sub-directories; the job number keeps names unique
-        exclude_keys: [init_from, ckpt_path, resume, data.root, run_dir, hydra.run.dir, experiment, objective]
+        exclude_keys: [init_from, ckpt_path, resume, data.root, run_dir, hydra.run.dir, experiment, objective, stages]

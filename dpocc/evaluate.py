@@ -98,6 +98,7 @@ def evaluate_run(
         batch_size: evaluation batch size; defaults to the run's.
         accelerator: Lightning accelerator (``auto``, ``cpu``, ``gpu``).
         step_seconds: time between frames (10 Hz: 0.1 s), for the CSV's time column.
+        limit: score only the first ``limit`` windows (a training run's ``data.val_limit``).
 
     Returns:
         ``{"run_dir", "checkpoint", "model", "parameters", "split", "extrap_start", metric: {...}}``
@@ -162,6 +163,7 @@ def evaluate_baseline(
     extrap_start: int = PAPER_EXTRAP_START,
     batch_size: int = 16,
     step_seconds: float = 0.1,
+    limit: int | None = None,
 ) -> dict[str, Any]:
     """Score a baseline on a dataset's windows; write and return its results.
 
@@ -200,7 +202,10 @@ def evaluate_baseline(
             f"extrap_start must satisfy 1 <= extrap_start < {ds.sequence_length} (the dataset's "
             f"sequence length), got {extrap_start}"
         )
-    grid, options = options_from_manifest(ds.manifest)
+    manifest = ds.manifest
+    if limit is not None and len(ds) > limit:
+        ds = torch.utils.data.Subset(ds, range(int(limit)))
+    grid, options = options_from_manifest(manifest)
     fn = BASELINES[name]
     metrics = metric_set(ds.sequence_length - extrap_start)
     loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)

@@ -139,6 +139,9 @@ class OccupancyForecaster(L.LightningModule):
                 net = OmegaConf.to_container(net, resolve=True)
             self.save_hyperparameters()
             self.net = instantiate(net)
+        # What the run was started with (its overrides, the stage), logged beside the
+        # hyperparameters for TensorBoard's HPARAMS tab; dpocc.train sets it.
+        self.run_hparams: dict[str, str | float | int | bool] = {}
         if alpha < 0:
             raise ValueError(f"loss.alpha must be >= 0, got {alpha}")
         if extrap_start is not None and not 1 <= extrap_start < sequence_length:
@@ -309,8 +312,17 @@ class OccupancyForecaster(L.LightningModule):
             return
         self.results["val"] = res
         self.results["val"]["epoch"] = int(self.current_epoch)
+        # The epoch of the lowest val/mse (the default checkpoint's, which the test scores):
+        # what a sweep compares, and what TensorBoard's HPARAMS tab shows as hp/val_*.
+        best = self.results.get("val_best")
+        if (
+            best is None
+            or math.isnan(best["mse"]["mean"])
+            or res["mse"]["mean"] < best["mse"]["mean"]
+        ):
+            self.results["val_best"] = best = res
         for name in METRIC_NAMES:
-            self.log(f"hp/val_{name}", res[name]["mean"])
+            self.log(f"hp/val_{name}", best[name]["mean"])
         every = self.figure_every_n_epochs
         if every > 0 and self.current_epoch % every == 0:
             self._log_figure()
@@ -369,4 +381,5 @@ class OccupancyForecaster(L.LightningModule):
                 "sequence_length": self.sequence_length,
             }
             params.update({k: v for k, v in self.hparams.items() if k not in params})
+            params.update(self.run_hparams)
             log_hp(params, initial_hp_metrics)

@@ -38,9 +38,11 @@ __all__ = [
     "STAGE_NAMES",
     "RunDescription",
     "describe_run",
+    "override_values",
     "read_overrides",
     "run_labels",
     "stage_label",
+    "varying_keys",
     "wrap_label",
 ]
 
@@ -53,6 +55,7 @@ BOOKKEEPING = (
     "data.pin_memory",
     "run_dir",
     "init_from",
+    "stages",
     "ckpt_path",
     "test_after_fit",
     "threads",
@@ -111,6 +114,12 @@ def _parse(overrides: Sequence[str]) -> dict[str, str]:
     return parsed
 
 
+def override_values(overrides: Sequence[str]) -> dict[str, str]:
+    """key -> value as typed of the overrides that say what a run learned: bookkeeping
+    (:data:`BOOKKEEPING`), ``model`` and ``stage`` left out; ``~key`` gives a marker value."""
+    return _parse(overrides)
+
+
 def _is_bookkeeping(key: str) -> bool:
     """``key`` is bookkeeping or lies under it (``callbacks.progress``, ``hydra.run.dir``)."""
     return any(key == e.rstrip(".") or key.startswith(e.rstrip(".") + ".") for e in BOOKKEEPING)
@@ -146,7 +155,7 @@ def stage_label(stage: str | None) -> str:
     return STAGE_NAMES.get(stage, f"stage={stage}")
 
 
-def _varying(runs: Sequence[RunDescription]) -> list[str]:
+def varying_keys(runs: Sequence[RunDescription]) -> list[str]:
     """The override keys whose values (or presence) differ among ``runs``."""
     varying = []
     for key in dict.fromkeys(k for r in runs for k in r.overrides):
@@ -172,7 +181,7 @@ def _short_keys(keys: Sequence[str]) -> dict[str, str]:
 
 def run_labels(runs: Sequence[RunDescription]) -> list[str]:
     """One label per run, in order, never two alike (module docstring)."""
-    varying = _varying(runs)
+    varying = varying_keys(runs)
     short = _short_keys(varying)
     labels = []
     for run in runs:

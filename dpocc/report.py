@@ -3,7 +3,8 @@
 Inputs are training run directories evaluated by :mod:`dpocc.evaluate` (each holds
 ``eval/test_metrics.json``) and, optionally, baseline result directories written by
 ``python -m dpocc.evaluate --baseline NAME ... --out DIR`` (each holds ``test_metrics.json``),
-given after ``--baselines`` or among the runs (recognised by their layout). Baselines are rows of
+given after ``--baselines`` or among the runs (recognised by their layout); ``--sweep <multirun
+dir>`` compares the jobs of a Hydra multirun instead (:mod:`dpocc.sweeps`). Baselines are rows of
 Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. Outputs, in
 ``--out``:
 
@@ -501,11 +502,31 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--sequences", type=int, nargs="+", default=[0], help="test windows for Fig. 3")
     p.add_argument("--gif-sequence", type=int, default=None)
     p.add_argument("--data-root", default=None)
+    p.add_argument(
+        "--sweep",
+        type=Path,
+        default=None,
+        help="a multirun directory: one table and one plot of its jobs (dpocc.sweeps)",
+    )
     args = p.parse_args(argv)
+    if args.sweep is not None:
+        if args.runs or args.baselines:
+            p.error("--sweep takes the multirun directory alone (no runs, no --baselines)")
+        with one_line_errors("dpocc.report"):
+            _sweep_main(args)
+        return
     if not args.runs and not args.baselines:
         p.error("give evaluated run directories and/or --baselines DIR ...")
     with one_line_errors("dpocc.report"):
         _main(args)
+
+
+def _sweep_main(args: argparse.Namespace) -> None:
+    from dpocc.sweeps import sweep_report
+
+    written = sweep_report(args.sweep, args.out)
+    print(Path(written["table"]).read_text())
+    print(f"table: {written['table']} (and .csv); plot: {written['plot']}")
 
 
 def _main(args: argparse.Namespace) -> None:

@@ -48,6 +48,7 @@ from dpocc.data import OccupancyDataModule
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import METRIC_NAMES, OccupancyForecaster
 from dpocc.guards import FiniteWeightsGuard
+from dpocc.labels import override_values
 from dpocc.quiet import quiet_lightning
 from dpocc.resume import (
     RUN_FILES,
@@ -74,6 +75,7 @@ __all__ = [
     "main",
     "objective_value",
     "train",
+    "train_stages",
     "validate_config",
 ]
 
@@ -269,6 +271,7 @@ def build(
     *,
     resume_from: str | Path | None = None,
     callbacks: list[L.Callback] | None = None,
+    overrides: list[str] | None = None,
 ) -> tuple[OccupancyDataModule, OccupancyForecaster, L.Trainer]:
     """Validate ``cfg`` (:func:`validate_config`), then build the DataModule, the LightningModule
     and the Trainer.
@@ -278,6 +281,9 @@ def build(
         resume_from: the checkpoint a resumed fit starts from: ``init_from`` is then not loaded,
             and the loggers hide (TensorBoard) or drop (CSV) what was logged after it.
         callbacks: more callbacks for the Trainer.
+        overrides: the overrides the run was started with: what they set (and the stage) is
+            logged with the hyperparameters, so that TensorBoard's HPARAMS tab shows what a
+            sweep varied.
     """
     validate_config(cfg)
     datamodule: OccupancyDataModule = hydra.utils.instantiate(cfg.data)
@@ -291,6 +297,10 @@ def build(
         train_fusion_normalized=cfg.loss.train_fusion_normalized,
         eval_fusion_normalized=cfg.loss.eval_fusion_normalized,
         figure_every_n_epochs=cfg.figure_every_n_epochs,
+    )
+    module.run_hparams = {"stage": str(cfg.stage.name)}
+    module.run_hparams.update(
+        {k: _hparam_value(v) for k, v in override_values(overrides or []).items()}
     )
     if cfg.get("init_from") and resume_from is None:
         load_init_weights(module, cfg.init_from)
@@ -323,6 +333,14 @@ def build(
         enable_autolog_hparams=False,  # the module logs them, with the hp/ metrics
     )
     return datamodule, module, trainer
+
+
+def _hparam_value(value: str) -> str | float:
+    """An override's value for TensorBoard's HPARAMS: a number where it is one (sortable)."""
+    try:
+        return float(value)
+    except ValueError:
+        return value
 
 
 def _defaults() -> DictConfig:
@@ -414,13 +432,15 @@ def train(
     *,
     defaults: DictConfig | None = None,
     overrides: list[str] | None = None,
+    in_job: bool = False,
 ) -> dict[str, Any]:
     """Validate, train, test and write ``metrics.json``; return its content.
 
     With ``cfg.resume`` set, the run's own ``config.yaml`` is the config and training continues
     from its newest checkpoint (see :func:`dpocc.resume.resume_config`: ``defaults`` is the
     config without overrides, composed here when not given; ``overrides`` the override strings
-    ``cfg`` was composed with, under Hydra its command line's).
+    ``cfg`` was composed with, under Hydra its command line's). ``in_job``: one stage of a
+    :func:`train_stages` job, which may resume inside a multirun.
 
     Raises:
         ConfigError: a bad config, before anything is written.
@@ -445,7 +465,7 @@ def train(
             )
         resume_from = None
         if resuming:
-            if _is_multirun():
+            if _is_multirun() and not in_job:
                 raise ConfigError(
                     f"resume={cfg.resume}: resume one run at a time, not in a multirun"
                 )
@@ -465,7 +485,9 @@ def train(
                 cfg.run_dir = str(run_dir)
             _refuse_existing_run(run_dir)
         L.seed_everything(int(cfg.seed), workers=True, verbose=False)  # stderr: errors alone
-        datamodule, module, trainer = build(cfg, resume_from=resume_from, callbacks=[started])
+        datamodule, module, trainer = build(
+            cfg, resume_from=resume_from, callbacks=[started], overrides=typed
+        )
         trainer.fit(module, datamodule=datamodule, ckpt_path=resume_from)
         stop = next((cb for cb in trainer.callbacks if isinstance(cb, StopOnSignal)), None)
         if stop is not None and (stop.stopping or stop.signum is not None):
@@ -508,6 +530,67 @@ def train(
     return summary
 
 
+# Overrides that train_stages sets for each stage itself: a job's own values are dropped.
+_STAGE_KEYS = ("stage", "stages", "init_from", "run_dir", "resume", "hydra.run.dir")
+
+
+def _override_key(override: str) -> str:
+    return override.lstrip("~+").split("=", 1)[0].split("@", 1)[0]
+
+
+def _quoted(value: str) -> str:
+    """``value`` as one quoted Hydra override value (a job directory holds ``=`` and ``,``)."""
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def train_stages(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, Any]:
+    """Train the stages ``cfg.stages`` names one after the other in one job, each in
+    ``<run_dir>/<stage name>/``, each stage after the first starting from the previous stage's
+    best checkpoint (``init_from``); return the last stage's summary.
+
+    Every stage's config is composed from the job's overrides with ``stage=<name>``, so a
+    ``-m`` sweep trains both stages of every job (``stages=[one_step,recursive]``). Run again
+    into the same directory (the same ``hydra.run.dir`` or ``hydra.sweep.dir``), a job keeps
+    the stages it finished (``metrics.json``) and resumes the one it stopped in.
+
+    Args:
+        cfg: the job's config (Hydra's), with ``stages`` a list of ``conf/stage`` names.
+        overrides: the job's overrides (default: Hydra's task overrides).
+    """
+    from hydra import compose
+
+    stages = [str(s) for s in cfg.stages]
+    if cfg.get("resume"):
+        raise ConfigError(
+            f"resume={cfg.resume} with stages={stages}: run the same command again into the "
+            "same directory (hydra.run.dir or hydra.sweep.dir), which resumes the stopped stage"
+        )
+    if overrides is None:
+        overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    base = [o for o in overrides if _override_key(o) not in _STAGE_KEYS]
+    job_dir = Path(str(cfg.run_dir)).absolute()
+    summary: dict[str, Any] = {}
+    init_from = cfg.get("init_from")
+    for name in stages:
+        run = job_dir / name
+        stage_overrides = [*base, f"stage={name}", f"run_dir={_quoted(str(run))}", "stages=null"]
+        if init_from:
+            stage_overrides.append(f"init_from={_quoted(str(init_from))}")
+        if (run / "metrics.json").is_file():
+            print(f"{run}: stage {name} finished already (metrics.json)", flush=True)
+            summary = json.loads((run / "metrics.json").read_text())
+        elif (run / "config.yaml").is_file():
+            print(f"{run}: resuming stage {name}", flush=True)
+            resumed = [f"resume={_quoted(str(run))}"]
+            summary = train(compose("train", resumed), overrides=resumed, in_job=True)
+        else:
+            summary = train(compose("train", stage_overrides), overrides=stage_overrides)
+        if not summary.get("best_checkpoint"):
+            raise ConfigError(f"{run}: stage {name} saved no best checkpoint to continue from")
+        init_from = str(run / summary["best_checkpoint"])
+    return summary
+
+
 def _refuse_finished(run_dir: Path, cfg: DictConfig) -> None:
     metrics = run_dir / "metrics.json"
     if not metrics.is_file():
@@ -547,7 +630,7 @@ def main(cfg: DictConfig) -> float | None:
         job = f"job {HydraConfig.get().job.num} ({HydraConfig.get().job.override_dirname})"
     with one_line_errors("dpocc.train", job):
         try:
-            summary = train(cfg)
+            summary = train_stages(cfg) if cfg.get("stages") else train(cfg)
         except TrainingInterrupted as stop:
             run = cfg.get("resume") or cfg.run_dir
             saved = f"{stop.checkpoint} written; " if stop.checkpoint else ""

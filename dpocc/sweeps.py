@@ -1,0 +1,285 @@
+"""A Hydra multirun as one comparison: ``python -m dpocc.report --sweep <multirun dir> --out DIR``.
+
+A multirun directory (``hydra.sweep.dir``) holds one directory per job. A job trained one stage
+(``metrics.json`` in the job's directory) or several (``stages=[one_step,recursive]``: one run
+per stage in ``<job>/<stage>/``); its row is its last finished stage. Written to ``--out``:
+
+- ``sweep.md`` and ``sweep.csv``: one row per job: its number, the values of every override
+  that differs between the jobs (the swept values), the network, stage, parameters, epochs
+  trained, and the validation and test MSE, dynamic MSE and IS, each mean ± standard error.
+  Validation metrics are those of the epoch with the lowest val/mse (the checkpoint the test
+  scores; ``val_best`` of ``metrics.json``). Test metrics come from ``metrics.json``
+  (``test_after_fit``) or ``eval/test_metrics.json`` (``python -m dpocc.evaluate <run>``).
+  Below the jobs, the no-skill baselines (:mod:`dpocc.baselines`) scored on the same
+  validation and test windows of the jobs' dataset (into ``<out>/baselines/``);
+- ``sweep.png``: each metric against the swept value (validation and test, ± standard error,
+  the baselines' test values as dashed lines); with several swept keys, against the job.
+
+A job without a finished run is listed on the console and left out.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from matplotlib.ticker import NullFormatter, ScalarFormatter
+from omegaconf import OmegaConf
+
+from dpocc.errors import ConfigError
+from dpocc.labels import STAGE_NAMES, describe_run, varying_keys
+
+__all__ = ["SWEEP_METRICS", "find_jobs", "sweep_report"]
+
+# (metric, column title, scale) of the table and the plot's panels.
+SWEEP_METRICS = (
+    ("mse", "MSE ×1e-2", 1e2),
+    ("dynamic_mse", "dynamic MSE ×1e-3", 1e3),
+    ("is", "IS", 1.0),
+)
+STAGE_ORDER = tuple(STAGE_NAMES)  # the last finished stage of a job is its row
+
+
+def _job_number(path: Path) -> tuple[int, str]:
+    m = re.match(r"(\d+)_?", path.name)
+    return (int(m.group(1)) if m else 1 << 30, path.name)
+
+
+def find_jobs(sweep_dir: str | Path) -> tuple[list[tuple[Path, Path]], list[Path]]:
+    """The jobs of a multirun directory, by job number.
+
+    Returns:
+        ``(finished, unfinished)``: ``(job dir, run dir)`` of every job with a finished run
+        (the run of its last finished stage), and the job directories without one.
+    """
+    sweep = Path(sweep_dir)
+    if not sweep.is_dir():
+        raise ConfigError(f"--sweep {sweep}: not a directory")
+    finished, unfinished = [], []
+    for job in sorted((p for p in sweep.iterdir() if p.is_dir()), key=_job_number):
+        if (job / "metrics.json").is_file():
+            finished.append((job, job))
+            continue
+        stages = [job / s for s in STAGE_ORDER if (job / s / "metrics.json").is_file()]
+        others = sorted(p.parent for p in job.glob("*/metrics.json") if p.parent not in stages)
+        runs = stages + others
+        if runs:
+            finished.append((job, runs[-1]))
+        elif (job / "config.yaml").is_file() or any(job.glob("*/config.yaml")):
+            unfinished.append(job)
+    if not finished:
+        raise ConfigError(
+            f"--sweep {sweep}: no finished job (a job directory with metrics.json, or "
+            "<job>/<stage>/metrics.json)"
+        )
+    return finished, unfinished
+
+
+def _test_results(run: Path, summary: dict[str, Any]) -> dict[str, Any] | None:
+    if summary.get("test"):
+        return summary["test"]
+    evaluated = run / "eval" / "test_metrics.json"
+    return json.loads(evaluated.read_text()) if evaluated.is_file() else None
+
+
+def _pm(metric: dict[str, Any] | None, scale: float) -> str:
+    if not metric or metric.get("mean") is None:
+        return ""
+    return f"{metric['mean'] * scale:.2f} ± {(metric.get('se') or 0.0) * scale:.2f}"
+
+
+def _baselines(runs: Sequence[Path], out: Path, names: Sequence[str]) -> list[dict[str, Any]]:
+    """Score each baseline on the validation and test windows the runs used (their dataset,
+    ``data.val_limit`` and ``extrap_start``); [] for runs of stage 1 (no recursion)."""
+    from dpocc.evaluate import evaluate_baseline
+
+    configs = [OmegaConf.load(r / "config.yaml") for r in runs]
+    roots = {str(c.data.root) for c in configs}
+    extraps = {c.stage.extrap_start for c in configs}
+    limits = {c.data.get("val_limit") for c in configs}
+    if len(roots) > 1 or len(extraps) > 1 or len(limits) > 1:
+        print("baselines left out: the jobs used different datasets, stages or val_limit")
+        return []
+    (extrap,) = extraps
+    limited = [
+        f"trainer.{k}={c.trainer[k]}"
+        for c in configs
+        for k in ("limit_val_batches", "limit_test_batches")
+        if c.trainer.get(k) not in (None, 1.0)
+    ]
+    if limited:
+        print(f"baselines left out: the jobs scored part of the windows ({limited[0]})")
+        return []
+    if extrap is None:
+        print("baselines left out: the jobs' last stage predicts one step (stage 1)")
+        return []
+    (root,), (limit,) = roots, limits
+    rows = []
+    for name in names:
+        row = {"name": name}
+        for split in ("val", "test"):
+            res = evaluate_baseline(
+                name,
+                root,
+                out / "baselines" / name,
+                split=split,
+                extrap_start=int(extrap),
+                limit=None if split == "test" else limit,
+            )
+            row[split] = res
+        rows.append(row)
+    return rows
+
+
+def _numeric(values: Sequence[str]) -> list[float] | None:
+    try:
+        return [float(v) for v in values]
+    except ValueError:
+        return None
+
+
+def sweep_report(
+    sweep_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    baselines: Sequence[str] = ("persistence", "ego_persistence", "vacuous"),
+) -> dict[str, Any]:
+    """Write ``sweep.md``, ``sweep.csv`` and ``sweep.png`` for a multirun directory (module
+    docstring); return the rows (``job``, ``overrides``, ``summary``, ``test``) and paths."""
+    from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
+    from dpocc.report import DISPLAY_NAMES
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    finished, unfinished = find_jobs(sweep_dir)
+    for job in unfinished:
+        print(f"left out (no finished run): {job}")
+    rows = []
+    for job, run in finished:
+        summary = json.loads((run / "metrics.json").read_text())
+        name = DISPLAY_NAMES.get(summary.get("model"), summary.get("model", "?"))
+        rows.append(
+            {
+                "job": job.name.split("_", 1)[0],
+                "run_dir": str(run),
+                "description": describe_run(run, name),
+                "summary": summary,
+                "val": summary.get("val_best") or summary.get("val"),
+                "test": _test_results(run, summary),
+            }
+        )
+    keys = varying_keys([r["description"] for r in rows])
+    base_rows = _baselines([Path(r["run_dir"]) for r in rows], out, baselines)
+
+    head = ["job", *keys, "model", "stage", "params", "epochs"]
+    for split in ("val", "test"):
+        head += [f"{split} {title}" for _, title, _ in SWEEP_METRICS]
+    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    csv_head = ["job", *keys, "model", "stage", "parameters", "epochs"]
+    for split in ("val", "test"):
+        for metric, _, _ in SWEEP_METRICS:
+            csv_head += [f"{split}_{metric}", f"{split}_{metric}_se"]
+    csv_rows = []
+    for r in rows:
+        s, d = r["summary"], r["description"]
+        values = [d.overrides.get(k, "") for k in keys]
+        cells = [r["job"], *values, d.name, STAGE_NAMES.get(d.stage or "", d.stage or "")]
+        cells += [f"{s.get('parameters', 0) / 1e6:.2f}M", str(s.get("epochs", ""))]
+        line = [r["job"], *values, d.name, d.stage or "", s.get("parameters"), s.get("epochs")]
+        for split in ("val", "test"):
+            for metric, _, scale in SWEEP_METRICS:
+                res = (r[split] or {}).get(metric)
+                cells.append(_pm(res, scale))
+                line += [res.get("mean") if res else None, res.get("se") if res else None]
+        md.append("| " + " | ".join(map(str, cells)) + " |")
+        csv_rows.append(line)
+    for b in base_rows:
+        cells = ["", *([""] * len(keys)), BASELINE_NAMES[b["name"]], "", "0", ""]
+        line = ["", *([""] * len(keys)), b["name"], "", 0, ""]
+        for split in ("val", "test"):
+            for metric, _, scale in SWEEP_METRICS:
+                res = b[split][metric]
+                cells.append(_pm(res, scale))
+                line += [res["mean"], res["se"]]
+        md.append("| " + " | ".join(cells) + " |")
+        csv_rows.append(line)
+    text = "\n".join(md) + "\n"
+    (out / "sweep.md").write_text(text)
+    with (out / "sweep.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(csv_head)
+        writer.writerows(csv_rows)
+    _plot(rows, keys, base_rows, out / "sweep.png")
+    return {
+        "rows": rows,
+        "keys": keys,
+        "baselines": base_rows,
+        "table": str(out / "sweep.md"),
+        "plot": str(out / "sweep.png"),
+    }
+
+
+def _plot(
+    rows: list[dict[str, Any]], keys: list[str], base_rows: list[dict[str, Any]], path: Path
+) -> None:
+    from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
+    from dpocc.report import BASELINE_STYLE
+
+    if len(keys) == 1:
+        labels = [r["description"].overrides.get(keys[0], "") for r in rows]
+        xlabel = keys[0]
+    else:
+        labels = [r["job"] for r in rows]
+        xlabel = "job" + (f" ({', '.join(keys)})" if keys else "")
+    numeric = _numeric(labels)
+    xs = numeric if numeric is not None else list(range(len(rows)))
+    logx = numeric is not None and min(xs) > 0 and max(xs) / min(xs) >= 10
+    fig, axes = plt.subplots(1, len(SWEEP_METRICS), figsize=(14.5, 3.8), layout="constrained")
+    for ax, (metric, title, scale) in zip(axes, SWEEP_METRICS, strict=True):
+        for split, marker, offset in (("val", "o", -0.03), ("test", "s", 0.03)):
+            pts = [(x, r[split][metric]) for x, r in zip(xs, rows, strict=True) if r[split]]
+            if not pts:
+                continue
+            # validation and test side by side: a small shift (multiplicative on a log axis)
+            shifted = [x * (1 + offset) if logx else x + offset * 4 for x, _ in pts]
+            ax.errorbar(
+                shifted,
+                [m["mean"] * scale for _, m in pts],
+                yerr=[(m.get("se") or 0.0) * scale for _, m in pts],
+                marker=marker,
+                ls="-" if numeric is not None else "none",
+                capsize=3,
+                label=split,
+            )
+        for b in base_rows:
+            style = BASELINE_STYLE.get(b["name"], {"color": "0.5"})
+            ax.axhline(
+                b["test"][metric]["mean"] * scale,
+                ls="--",
+                lw=1.2,
+                color=style["color"],
+                label=f"{BASELINE_NAMES[b['name']]} (test)",
+            )
+        if logx:
+            ax.set_xscale("log")
+        if numeric is None or logx:
+            ax.set_xticks(xs, labels)
+        ax.set_xlabel(xlabel)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        if metric != "dynamic_mse" and base_rows:
+            ax.set_yscale("log")  # the vacuous rows sit far above the rest (as in Figure 4)
+            ax.yaxis.set_major_formatter(ScalarFormatter())
+            ax.yaxis.set_minor_formatter(NullFormatter())
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside right upper", fontsize=8, frameon=False)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

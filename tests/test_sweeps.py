@@ -1,0 +1,232 @@
+"""Sweeps: ``python -m dpocc.report --sweep`` on hand-made job directories (fast), then end to
+end (slow: ``make test-all``): a two-stage multirun (``stages=[one_step,recursive]``), its
+TensorBoard HPARAMS, resuming it into the same directory, and the report of it."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from dpocc.evaluate import evaluate_baseline
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+JOB = [
+    "model=prednet",
+    "model.stack_sizes=[2,8,16]",
+    "stage.sequence_length=8",
+    "stage.max_epochs=1",
+    "data.batch_size=2",
+    "data.samples_per_epoch=4",
+    "data.num_workers=0",
+    "threads=1",
+    "~callbacks.progress",
+    "figure_every_n_epochs=0",
+    "trainer.num_sanity_val_steps=0",
+    "stages=[one_step,recursive]",
+]
+
+
+def _run(module: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    return subprocess.run(
+        [sys.executable, "-m", module, *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+@pytest.fixture(scope="module")
+def sweep(toy_dataset, tmp_path_factory) -> Path:
+    """A finished two-job, two-stage alpha sweep on the toy dataset."""
+    tmp = tmp_path_factory.mktemp("sweep")
+    sweep_dir = tmp / "multirun"
+    args = ["-m", *JOB, "loss.alpha=1,10", f"data.root={toy_dataset}"]
+    res = _run("dpocc.train", [*args, f"hydra.sweep.dir={sweep_dir}"], tmp)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return sweep_dir
+
+
+def _jobs(sweep_dir: Path) -> list[Path]:
+    return sorted(p for p in sweep_dir.iterdir() if p.is_dir())
+
+
+@pytest.mark.slow
+def test_every_job_trains_both_stages_the_second_from_the_first(sweep):
+    jobs = _jobs(sweep)
+    assert len(jobs) == 2
+    for job, alpha in zip(jobs, (1.0, 10.0), strict=True):
+        one, two = job / "one_step", job / "recursive"
+        first = json.loads((one / "metrics.json").read_text())
+        second = json.loads((two / "metrics.json").read_text())
+        assert (first["stage"], second["stage"]) == ("one_step", "recursive")
+        assert first["alpha"] == second["alpha"] == alpha
+        init = OmegaConf.load(two / "config.yaml").init_from
+        assert Path(init) == one / first["best_checkpoint"]
+        # the best epoch's validation is recorded beside the last one, and is tested
+        assert second["val_best"]["epoch"] == 0 and second["test"]["mse"]["mean"] > 0
+
+
+def _events(run: Path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    acc = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+    start = plugin_data_pb2.HParamsPluginData.FromString(content).session_start_info
+    hparams = {}
+    for key, value in start.hparams.items():
+        kind = value.WhichOneof("kind")
+        hparams[key] = getattr(value, kind)
+    return acc, hparams
+
+
+@pytest.mark.slow
+def test_tensorboard_hparams_hold_the_swept_values_and_the_real_metrics(sweep):
+    for job, alpha in zip(_jobs(sweep), (1.0, 10.0), strict=True):
+        for stage in ("one_step", "recursive"):
+            run = job / stage
+            summary = json.loads((run / "metrics.json").read_text())
+            acc, hparams = _events(run)
+            assert hparams["loss.alpha"] == alpha and hparams["stage"] == stage
+            assert hparams["model"] == "PredNet"
+            for split, key in (("val", "val_best"), ("test", "test")):
+                for metric in ("mse", "dynamic_mse", "is"):
+                    values = [e.value for e in acc.Scalars(f"hp/{split}_{metric}")]
+                    assert values and math.isfinite(values[-1])
+                    assert values[-1] == pytest.approx(summary[key][metric]["mean"], rel=1e-6)
+
+
+@pytest.mark.slow
+def test_report_sweep_writes_one_row_per_job_and_the_baselines(sweep, toy_dataset, tmp_path):
+    out = tmp_path / "report"
+    res = _run("dpocc.report", ["--sweep", str(sweep), "--out", str(out)], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert (out / "sweep.png").stat().st_size > 10_000
+    md = (out / "sweep.md").read_text().splitlines()
+    assert md[0].startswith("| job | loss.alpha | model | stage |")
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [r["model"] for r in rows] == [
+        "PredNet",
+        "PredNet",
+        "persistence",
+        "ego_persistence",
+        "vacuous",
+    ]
+    assert [r["loss.alpha"] for r in rows[:2]] == ["1", "10"]
+    for row, job in zip(rows, _jobs(sweep), strict=False):
+        summary = json.loads((job / "recursive" / "metrics.json").read_text())
+        assert row["stage"] == "recursive"
+        assert float(row["val_mse"]) == pytest.approx(summary["val_best"]["mse"]["mean"])
+        assert float(row["test_is_se"]) == pytest.approx(summary["test"]["is"]["se"])
+    # the baselines scored on the jobs' windows, as `python -m dpocc.evaluate --baseline` does
+    own = evaluate_baseline("persistence", toy_dataset, tmp_path / "own", extrap_start=5)
+    assert float(rows[2]["test_mse"]) == pytest.approx(own["mse"]["mean"])
+    assert float(rows[2]["test_dynamic_mse_se"]) == pytest.approx(own["dynamic_mse"]["se"])
+
+
+@pytest.mark.slow
+def test_a_sweep_run_again_into_its_directory_resumes_the_stopped_stage(sweep, tmp_path):
+    import shutil
+
+    copy = tmp_path / "multirun"
+    shutil.copytree(sweep, copy)
+    first, second = _jobs(copy)
+    kept = (first / "recursive" / "metrics.json").read_bytes()
+    stamp = (first / "recursive" / "metrics.json").stat().st_mtime_ns
+    (second / "recursive" / "metrics.json").unlink()  # as if stopped after its last epoch
+    # the job directories hold the sweep's original paths in their configs: run from the copy
+    root = OmegaConf.load(first / "one_step" / "config.yaml").data.root
+    args = ["-m", *JOB, "loss.alpha=1,10", f"data.root={root}", f"hydra.sweep.dir={copy}"]
+    res = _run("dpocc.train", args, tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "finished already" in res.stdout and "resuming stage recursive" in res.stdout
+    assert (first / "recursive" / "metrics.json").stat().st_mtime_ns == stamp
+    assert (first / "recursive" / "metrics.json").read_bytes() == kept
+    resumed = json.loads((second / "recursive" / "metrics.json").read_text())
+    assert resumed["stage"] == "recursive" and resumed["test"]["mse"]["mean"] > 0
+
+
+def test_report_sweep_without_a_finished_job_is_one_line(tmp_path):
+    (tmp_path / "0_loss.alpha=1").mkdir()
+    res = _run("dpocc.report", ["--sweep", str(tmp_path), "--out", str(tmp_path / "r")], tmp_path)
+    assert res.returncode == 1
+    assert res.stderr.strip().splitlines() == [
+        f"dpocc.report: error: --sweep {tmp_path}: no finished job (a job directory with "
+        "metrics.json, or <job>/<stage>/metrics.json)"
+    ]
+
+
+def _metric(mean: float) -> dict:
+    return {"mean": mean, "se": mean / 10, "per_step": [mean], "per_step_se": [0.0], "count": [3]}
+
+
+def _fake_job(sweep_dir: Path, num: int, alpha: str, data: Path, mse: float) -> Path:
+    """A job directory as ``stages=[one_step,recursive]`` leaves it, without training."""
+    job = sweep_dir / f"{num}_loss.alpha={alpha}"
+    for stage, extrap in (("one_step", None), ("recursive", 5)):
+        run = job / stage
+        run.mkdir(parents=True)
+        config = {
+            "data": {"root": str(data), "val_limit": None},
+            "stage": {"name": stage, "extrap_start": extrap},
+            "trainer": {"max_epochs": 3},
+        }
+        OmegaConf.save(OmegaConf.create(config), run / "config.yaml")
+        OmegaConf.save(
+            OmegaConf.create([f"loss.alpha={alpha}", f"stage={stage}"]), run / "overrides.yaml"
+        )
+        metrics = {name: _metric(mse * k) for k, name in enumerate(("mse", "dynamic_mse", "is"), 1)}
+        summary = {
+            "model": "DoubleProng",
+            "parameters": 212_156,
+            "stage": stage,
+            "epochs": 3,
+            "val": {n: _metric(9.0) for n in metrics},  # the last epoch: not the one compared
+            "val_best": {**metrics, "epoch": 1},
+            "test": {n: _metric(v["mean"] * 2) for n, v in metrics.items()},
+        }
+        (run / "metrics.json").write_text(json.dumps(summary))
+    return job
+
+
+def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
+    from dpocc.sweeps import sweep_report
+
+    sweep_dir = tmp_path / "multirun"
+    for num, (alpha, mse) in enumerate((("1", 0.02), ("10", 0.01), ("100", 0.03))):
+        _fake_job(sweep_dir, num, alpha, toy_dataset, mse)
+    stopped = sweep_dir / "3_loss.alpha=1000" / "one_step"
+    stopped.mkdir(parents=True)
+    (stopped / "config.yaml").write_text("{}")
+    out = tmp_path / "report"
+    written = sweep_report(sweep_dir, out)
+    assert written["keys"] == ["loss.alpha"]
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [r["loss.alpha"] for r in rows[:3]] == ["1", "10", "100"]
+    assert [r["stage"] for r in rows[:3]] == ["recursive"] * 3
+    assert [float(r["val_mse"]) for r in rows[:3]] == pytest.approx([0.02, 0.01, 0.03])
+    assert [float(r["test_is"]) for r in rows[:3]] == pytest.approx([0.12, 0.06, 0.18])
+    assert float(rows[1]["val_dynamic_mse_se"]) == pytest.approx(0.002)
+    assert [r["model"] for r in rows[3:]] == ["persistence", "ego_persistence", "vacuous"]
+    own = evaluate_baseline("vacuous", toy_dataset, tmp_path / "own", split="val", extrap_start=5)
+    assert float(rows[5]["val_is"]) == pytest.approx(own["is"]["mean"])
+    md = (out / "sweep.md").read_text().splitlines()
+    assert md[2] == (
+        "| 0 | 1 | Double-prong | stage 2 | 0.21M | 3 | 2.00 ± 0.20 | 40.00 ± 4.00 | 0.06 ± 0.01 "
+        "| 4.00 ± 0.40 | 80.00 ± 8.00 | 0.12 ± 0.01 |"
+    )
+    assert len(md) == 2 + 3 + 3  # head, three jobs, three baselines; the stopped job left out
+    assert (out / "sweep.png").stat().st_size > 10_000
