@@ -3,7 +3,7 @@
     python benchmarks/bench_collapse.py --data outputs/demo/data          # all four, both heads
     python benchmarks/bench_collapse.py --data ... --models prednet --steps 60
 
-For each network (at the demo's sizes, ``conf/pipeline/demo.yaml``) and each output head
+For each network (at the demo's sizes, ``dpocc/conf/pipeline/demo.yaml``) and each output head
 (``model.output=paper``: relu/clip of the raw output; ``residual``: log-mass corrections of the
 latest frame), it runs the demo's stage-1 training (``experiment=demo``: Adam, its learning rate,
 batch size and windows) for ``--steps`` optimizer steps and prints, at a few steps:
@@ -33,7 +33,7 @@ from dpocc.models import DoubleProng, PredNet
 from dpocc.train import build as build_run
 
 ROOT = Path(__file__).resolve().parents[1]
-CONF = ROOT / "conf"
+CONF = ROOT / "dpocc" / "conf"
 MODELS = ("double_prong", "mim", "predrnnpp", "prednet")
 
 

@@ -1,7 +1,7 @@
 """CPU speed and memory of the four networks at the paper's sizes.
 
 For every case (model, precision) a fresh subprocess builds the model from its Hydra config
-(``conf/model/<name>.yaml``), runs one untimed full-size warm-up iteration (oneDNN primitives,
+(``dpocc/conf/model/<name>.yaml``), runs one untimed full-size warm-up iteration (oneDNN primitives,
 and the first touch of the process's memory, which is slow on this virtual machine: the first
 iteration often takes several times longer), then times ``--repeats`` forward and backward passes
 of a batch ``B x T x 2 x H x W`` (default 4 x 20 x 2 x 128 x 128) of random valid masses with
@@ -77,7 +77,7 @@ def build(name: str, size: int, checkpoint: str):
     from dpocc.models.prednet import PredNet
     from dpocc.models.reference import SeparateGatePredNet, separate_gate_double_prong
 
-    cfg = OmegaConf.load(ROOT / "conf" / "model" / f"{CONFIG[name]}.yaml")
+    cfg = OmegaConf.load(ROOT / "dpocc" / "conf" / "model" / f"{CONFIG[name]}.yaml")
     if "height" in cfg:
         cfg.height = cfg.width = size
     if checkpoint != "config":

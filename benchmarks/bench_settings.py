@@ -1,7 +1,7 @@
 """Execution settings of one network, compared in one process: precision, layout, checkpointing.
 
-For a network built from its Hydra config (``conf/model/<model>.yaml``, with ``--set`` overrides
-such as ``hidden_channels=8``), every combination of
+For a network built from its Hydra config (``dpocc/conf/model/<model>.yaml``, with ``--set``
+overrides such as ``hidden_channels=8``), every combination of
 
 * precision: fp32, or bf16 autocast (``torch.autocast("cpu", torch.bfloat16)``);
 * layout: ``channels_last`` true (NHWC convolutions) or false (NCHW);
@@ -41,7 +41,7 @@ def build(model: str, size: int, sets: list[str], **execution: bool) -> torch.nn
     import hydra.utils
     from omegaconf import OmegaConf
 
-    cfg = OmegaConf.load(ROOT / "conf" / "model" / f"{model}.yaml")
+    cfg = OmegaConf.load(ROOT / "dpocc" / "conf" / "model" / f"{model}.yaml")
     if "height" in cfg:
         cfg.height = cfg.width = size
     cfg.merge_with_dotlist(sets)
@@ -89,7 +89,7 @@ def main() -> None:
 
     from omegaconf import OmegaConf
 
-    cfg = OmegaConf.load(ROOT / "conf" / "model" / f"{args.model}.yaml")
+    cfg = OmegaConf.load(ROOT / "dpocc" / "conf" / "model" / f"{args.model}.yaml")
     cfg.merge_with_dotlist(args.set)
     default = ("fp32", bool(cfg.channels_last), bool(cfg.checkpoint))
 

@@ -6,7 +6,7 @@ dpocc.shards.write_segment (valid random masses); opening it is timed part by pa
 ``--repeats`` runs with the file in the page cache: the ``.npy`` header and memory map alone,
 the CRC-32 pass, the value check (:func:`dpocc.shards.check_values` of masses, mask and poses),
 and the whole first open of :class:`dpocc.shards.ShardDataset` (all of them). The weight check is
-timed on each network of ``conf/model/`` at its paper size.
+timed on each network of ``dpocc/conf/model/`` at its paper size.
 
     .venv/bin/python benchmarks/bench_shards.py [--size 128] [--frames 200] [--repeats 5]
 """
@@ -34,7 +34,7 @@ from dpocc.shards import (
     write_segment,
 )
 
-CONF = Path(__file__).resolve().parents[1] / "conf" / "model"
+CONF = Path(__file__).resolve().parents[1] / "dpocc" / "conf" / "model"
 
 
 def best_seconds(fn: Callable[[], object], repeats: int) -> float:

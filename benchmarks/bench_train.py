@@ -28,7 +28,7 @@ from dpocc.data import OccupancyDataModule
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import build_manifest, write_manifest, write_segment
 
-CONF = Path(__file__).resolve().parents[1] / "conf" / "model"
+CONF = Path(__file__).resolve().parents[1] / "dpocc" / "conf" / "model"
 
 
 def write_dataset(root: Path, size: int, segments: int, frames: int, seq: int) -> None:
@@ -94,7 +94,7 @@ def time_loader(dm: OccupancyDataModule, batches: int) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--model", default="double_prong", help="a conf/model/ name")
+    p.add_argument("--model", default="double_prong", help="a dpocc/conf/model/ name")
     p.add_argument("--size", type=int, default=128, help="grid cells per side")
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--seq", type=int, default=20)

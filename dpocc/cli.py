@@ -1,16 +1,20 @@
 """What the Hydra entry points (``dpocc.train``, ``dpocc.generate``) share on the command line.
 
-- :data:`CONF_PATH`: the absolute path of ``conf/``, so that the console scripts
-  (``dpocc-train``, ``dpocc-generate``) find their configs from any working directory (a relative
-  ``config_path`` made Hydra look for a ``conf`` package next to the caller).
+- :data:`CONF_PATH`: the configs as a package, ``pkg://dpocc.conf`` (``dpocc/conf/``, package
+  data of the wheel), so that the console scripts (``dpocc-train``, ``dpocc-generate``) find them
+  from any working directory and from an installed wheel (a relative ``config_path`` made Hydra
+  look for a ``conf`` package next to the caller). :data:`CONF_DIR` is the same folder as a
+  path, for listing its options. A user adds config folders of their own with
+  ``hydra.searchpath=[file:///my/confs]`` (README, "Training").
 - :func:`train`, :func:`generate`: the console scripts. Tab completion (``-sc``) and ``--help``
   only compose configs, so they are answered without importing torch and Lightning (about 1 s
   a Tab instead of 10 on a 2-core machine); anything else runs :func:`dpocc.train.main` or
   :func:`dpocc.generate.main`.
 - The ``dpocc.groups`` resolver: ``${dpocc.groups:train}`` lists the config groups that
-  ``conf/train.yaml``'s defaults list reads, each with its options and default. The ``--help``
-  templates of ``conf/train.yaml`` and ``conf/generate.yaml`` use it, so that each entry point's
-  help lists its own groups only (Hydra's ``$APP_CONFIG_GROUPS`` lists every folder of ``conf/``).
+  ``dpocc/conf/train.yaml``'s defaults list reads, each with its options and default. The
+  ``--help`` templates of ``train.yaml`` and ``generate.yaml`` use it, so that each entry point's
+  help lists its own groups only (Hydra's ``$APP_CONFIG_GROUPS`` lists every folder of
+  ``dpocc/conf/``).
 """
 
 from __future__ import annotations
@@ -21,9 +25,19 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-__all__ = ["CONF_PATH", "config_groups", "generate", "groups_help", "train"]
+__all__ = [
+    "CONF_DIR",
+    "CONF_MODULE",
+    "CONF_PATH",
+    "config_groups",
+    "generate",
+    "groups_help",
+    "train",
+]
 
-CONF_PATH = str(Path(__file__).resolve().parent.parent / "conf")
+CONF_MODULE = "dpocc.conf"
+CONF_PATH = f"pkg://{CONF_MODULE}"
+CONF_DIR = Path(__file__).resolve().parent / "conf"
 # Hydra flags that compose the config and print, never running the task.
 _CONFIG_ONLY_FLAGS = ("-sc", "--shell-completion", "-h", "--help", "--hydra-help", "--version")
 
@@ -61,7 +75,7 @@ def generate() -> None:
     main()
 
 
-def config_groups(config_name: str, conf_dir: str | Path = CONF_PATH) -> dict[str, str | None]:
+def config_groups(config_name: str, conf_dir: str | Path = CONF_DIR) -> dict[str, str | None]:
     """The config groups a primary config reads: group -> default option, in the order of its
     defaults list. Entries whose option is an interpolation (``model_size@model:
     ${size}/${model}``, picked by other choices) are not groups a user sets and are left out, and
@@ -81,7 +95,7 @@ def config_groups(config_name: str, conf_dir: str | Path = CONF_PATH) -> dict[st
     return groups
 
 
-def groups_help(config_name: str, conf_dir: str | Path = CONF_PATH) -> str:
+def groups_help(config_name: str, conf_dir: str | Path = CONF_DIR) -> str:
     """One line per group of ``config_name``: ``group: a, b, c (default: a)``."""
     lines = []
     for group, default in config_groups(config_name, conf_dir).items():

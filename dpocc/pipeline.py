@@ -2,7 +2,7 @@
 every model, evaluate, report. ``python -m dpocc.pipeline demo`` (``make demo``) or ``... paper``
 (``make paper``).
 
-A preset is ``conf/pipeline/<name>.yaml``: the output folder, the overrides passed to
+A preset is ``dpocc/conf/pipeline/<name>.yaml``: the output folder, the overrides passed to
 ``dpocc.generate`` and ``dpocc.train``, the models, the baselines (:mod:`dpocc.baselines`,
 scored into ``<out>/baselines/<name>/``) and the report's sequences. Every step skips work
 already done, so an interrupted pipeline resumes where it stopped:
@@ -31,11 +31,13 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
+from dpocc.cli import CONF_DIR as _CONF
 from dpocc.errors import ConfigError, DpoccError, full_error, one_line_errors
 
 __all__ = ["Pipeline", "main"]
 
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf" / "pipeline"
+# The presets, package data (dpocc/conf/pipeline/): found from an installed wheel too.
+CONF_DIR = _CONF / "pipeline"
 STAGES = ("one_step", "recursive")
 
 
@@ -50,7 +52,7 @@ class Pipeline:
     """Runs one preset; see the module docstring.
 
     Args:
-        preset: a preset name (``conf/pipeline/<name>.yaml``) or a YAML path.
+        preset: a preset name (``dpocc/conf/pipeline/<name>.yaml``) or a YAML path.
         overrides: ``key=value`` changes to the preset (OmegaConf dotlist), e.g.
             ``out=outputs/x`` or ``models=[prednet]``.
     """
@@ -204,7 +206,7 @@ class Pipeline:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m dpocc.pipeline", description=__doc__.split("\n")[0])
     presets = ", ".join(sorted(path.stem for path in CONF_DIR.glob("*.yaml")))
-    p.add_argument("preset", help=f"a preset of conf/pipeline/ ({presets}) or a YAML path")
+    p.add_argument("preset", help=f"a preset of dpocc/conf/pipeline/ ({presets}) or a YAML path")
     p.add_argument("overrides", nargs="*", help="preset changes, e.g. out=outputs/x")
     args = p.parse_args(argv)
     with one_line_errors("dpocc.pipeline"):

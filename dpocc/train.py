@@ -42,7 +42,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from dpocc.cli import CONF_PATH
+from dpocc.cli import CONF_MODULE, CONF_PATH
 from dpocc.cluster import ddp_refusal, launcher_config
 from dpocc.data import OccupancyDataModule
 from dpocc.errors import ConfigError, one_line_errors
@@ -329,7 +329,7 @@ def _defaults() -> DictConfig:
     """The training config composed without overrides (what ``resume`` compares against)."""
     if GlobalHydra.instance().is_initialized():
         return hydra.compose("train", overrides=[])
-    with hydra.initialize_config_dir(CONF_PATH, version_base="1.3"):
+    with hydra.initialize_config_module(CONF_MODULE, version_base="1.3"):
         return hydra.compose("train", overrides=[])
 
 

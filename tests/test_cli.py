@@ -16,7 +16,7 @@ from dpocc.cli import config_groups
 from dpocc.pipeline import main as pipeline_main
 
 REPO = Path(__file__).resolve().parents[1]
-CONF = REPO / "conf"
+CONF = REPO / "dpocc" / "conf"
 TRAIN_GROUPS = ["data", "model", "size", "stage", "loss", "trainer", "logger", "callbacks"]
 TRAIN_GROUPS += ["experiment", "debug"]
 GENERATE_GROUPS = ["source", "grid", "eogm"]

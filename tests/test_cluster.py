@@ -50,7 +50,7 @@ def _compose(overrides: list[str]):
 
 
 def test_slurm_launcher_fields_become_sbatch_options(tmp_path, monkeypatch):
-    """Each documented field of conf/hydra/launcher/slurm.yaml reaches the sbatch script that
+    """Each documented field of dpocc/conf/hydra/launcher/slurm.yaml reaches the sbatch script that
     submitit writes (rendered here without a cluster: the submission is stopped before sbatch)."""
     from hydra.core.singleton import Singleton
     from hydra_plugins.hydra_submitit_launcher.submitit_launcher import SlurmLauncher

@@ -192,7 +192,7 @@ def test_hydra_config_composes_and_runs(tmp_path):
 
     conf = tmp_path / "conf"
     write_toy_source_config(conf, **{**SOURCE, "num_segments": 2})
-    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(REPO / "dpocc" / "conf"), version_base="1.3"):
         cfg = compose(
             "generate",
             overrides=[
@@ -212,7 +212,7 @@ def test_hydra_config_composes_and_runs(tmp_path):
     assert man["settings"]["source"]["_target_"] == "dpocc.eogm.toy.ToySource"
     assert man["settings"]["dataset"]["test"]["stride"] == 3
     with pytest.raises(ValueError, match="eogm: unknown key"):
-        with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        with initialize_config_dir(str(REPO / "dpocc" / "conf"), version_base="1.3"):
             bad = compose(
                 "generate",
                 overrides=[
@@ -410,8 +410,8 @@ def check_items(ds, grid):
 @pytest.mark.slow
 def test_simulator_cli_with_workers(tmp_path):
     pytest.importorskip("dpocc.sources.sim")
-    if not (REPO / "conf" / "source" / "sim.yaml").exists():
-        pytest.skip("conf/source/sim.yaml is not there yet")
+    if not (REPO / "dpocc" / "conf" / "source" / "sim.yaml").exists():
+        pytest.skip("dpocc/conf/source/sim.yaml is not there yet")
     out = tmp_path / "out"
     cmd = [
         sys.executable,

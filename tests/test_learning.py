@@ -1,9 +1,9 @@
 """A short training at the demo's settings learns, for every network (slow: about 3 minutes).
 
-The demo's own preset (``conf/pipeline/demo.yaml``: grid, network widths) and training settings
-(``experiment=demo``: Adam, learning rate, batch size) on a small simulated dataset. Each network
-trains stage 1 for a few tens of steps; its loss on fixed training windows must fall below
-that of its start (persistence) and its prediction must beat the vacuous one. Before the
+The demo's own preset (``dpocc/conf/pipeline/demo.yaml``: grid, network widths) and training
+settings (``experiment=demo``: Adam, learning rate, batch size) on a small simulated dataset. Each
+network trains stage 1 for a few tens of steps; its loss on fixed training windows must fall
+below that of its start (persistence) and its prediction must beat the vacuous one. Before the
 residual output head, PredNet and PredRNN++ ended at the vacuous mass (docs/models.md, "Output
 head").
 """
@@ -24,7 +24,7 @@ from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import ShardDataset
 from dpocc.train import build
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[1] / "dpocc" / "conf"
 PRESET = OmegaConf.load(CONF / "pipeline" / "demo.yaml")
 STEPS = 24
 

@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 REPO = Path(__file__).resolve().parents[1]
-CONF = REPO / "conf"
+CONF = REPO / "dpocc" / "conf"
 MODELS = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
 SIZES = sorted(p.stem for p in (CONF / "size").glob("*.yaml"))
 
@@ -44,7 +44,7 @@ def test_default_size_is_the_paper_config_unchanged(model):
 
 
 # The networks `make demo` trained (experiments/demo/README.md, 0.21M / 0.14M / 0.04M / 0.12M),
-# set through conf/pipeline/demo.yaml's model_overrides before the size group existed.
+# set through dpocc/conf/pipeline/demo.yaml's model_overrides before the size group existed.
 DEMO_OVERRIDES = {
     "double_prong": ["model.static_stack_sizes=[2,16,32]", "model.dynamic_stack_sizes=[2,16]"],
     "mim": ["model.hidden_channels=8", "model.height=null", "model.width=null"],

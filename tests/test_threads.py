@@ -80,7 +80,7 @@ def test_train_config_refuses_a_bad_thread_count():
 
     from dpocc.train import ConfigError, validate_config
 
-    conf = Path(__file__).resolve().parents[1] / "conf"
+    conf = Path(__file__).resolve().parents[1] / "dpocc" / "conf"
     with initialize_config_dir(str(conf), version_base="1.3"):
         cfg = compose("train", overrides=["threads=0", "data.root=/nonexistent", "run_dir=/tmp/x"])
     with pytest.raises(ConfigError, match="threads must be 'auto' or an integer >= 1, got 0"):

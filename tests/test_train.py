@@ -23,7 +23,7 @@ from dpocc.shards import ShardDataset, ShardError
 from dpocc.train import ConfigError, build, train, validate_config
 
 REPO = Path(__file__).resolve().parents[1]
-CONF = REPO / "conf"
+CONF = REPO / "dpocc" / "conf"
 
 # Small versions of each network for 16 x 16 toy grids (same code paths as the paper's sizes).
 SMALL = {

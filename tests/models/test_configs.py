@@ -10,7 +10,7 @@ from omegaconf import OmegaConf
 
 from dpocc.models import MIM, DoubleProng, Forecaster, PredNet, PredRNNpp
 
-CONF = Path(__file__).resolve().parents[2] / "conf" / "model"
+CONF = Path(__file__).resolve().parents[2] / "dpocc" / "conf" / "model"
 
 # paper, Table I: parameters x 1e6
 PAPER = {"double_prong": 1.8, "prednet": 1.2, "predrnnpp": 1.8, "mim": 6.8}

@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 
 from dpocc import evidential
 
-CONF = Path(__file__).resolve().parents[2] / "conf" / "model"
+CONF = Path(__file__).resolve().parents[2] / "dpocc" / "conf" / "model"
 
 
 @pytest.mark.parametrize(

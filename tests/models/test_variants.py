@@ -19,7 +19,7 @@ from dpocc.models import MIM, PredRNNpp, valid_masses
 from dpocc.models.mim import ReleasedMIMBlock
 from dpocc.models.predrnnpp import CausalLSTMCell, ReleasedCausalLSTMCell
 
-CONF = Path(__file__).resolve().parents[2] / "conf" / "model"
+CONF = Path(__file__).resolve().parents[2] / "dpocc" / "conf" / "model"
 
 sig, tanh = torch.sigmoid, torch.tanh
 

@@ -183,7 +183,7 @@ def test_hydra_config_instantiates():
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    cfg = OmegaConf.load(ROOT / "conf" / "source" / "sim.yaml")
+    cfg = OmegaConf.load(ROOT / "dpocc" / "conf" / "source" / "sim.yaml")
     src = instantiate(cfg)
     assert isinstance(src, SimSource)
     assert src.lidar.columns == 2650 and src.frames_per_segment == 200

@@ -523,7 +523,7 @@ def test_hydra_config_instantiates_the_source(sim_root):
     from hydra.utils import instantiate
     from omegaconf.errors import MissingMandatoryValue
 
-    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(REPO / "dpocc" / "conf"), version_base="1.3"):
         cfg = compose("generate", overrides=["source=waymo"])
         given = compose("generate", overrides=["source=waymo", f"source.root={sim_root}"])
         listed = compose(
@@ -585,7 +585,7 @@ def test_shards_from_the_v2_files_equal_shards_from_the_simulator(sim_root, tmp_
         "source.frames_per_segment=12",
         "source.lidar.columns=384",
     ]
-    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+    with initialize_config_dir(str(REPO / "dpocc" / "conf"), version_base="1.3"):
         sim_cfg = compose("generate", overrides=[*sim, f"out_dir={tmp_path / 'sim'}", *common])
         waymo_cfg = compose(
             "generate",
