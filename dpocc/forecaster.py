@@ -1,4 +1,4 @@
-"""One LightningModule for every network in ``conf/model/`` (docs/decisions.md, "Training").
+"""One LightningModule for every network in ``dpocc/conf/model/`` (docs/decisions.md, "Training").
 
 Stages:
 

@@ -2,7 +2,7 @@
 
 Examples::
 
-    python -m dpocc.generate                                  # conf/generate.yaml defaults
+    python -m dpocc.generate                                  # dpocc/conf/generate.yaml defaults
     python -m dpocc.generate source.num_segments=4 grid=small out_dir=data/sim-small workers=2
     python -m dpocc.generate overwrite=true                   # regenerate everything
 
@@ -368,14 +368,14 @@ def print_summary(summary: Mapping[str, Any], file: Any = None) -> None:
 
 
 def generate(cfg: Any) -> dict[str, Any]:
-    """Run a generation from a composed config (``conf/generate.yaml``)."""
+    """Run a generation from a composed config (``dpocc/conf/generate.yaml``)."""
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
     container = OmegaConf.to_container(cfg, resolve=True)
     for key in ("source", "grid", "eogm", "out_dir"):
         if container.get(key) is None:
-            raise ConfigError(f"generate: the config has no {key!r} (see conf/generate.yaml)")
+            raise ConfigError(f"generate: the config has no {key!r} (see dpocc/conf/generate.yaml)")
     try:
         grid = GridSpec.from_config(container["grid"])
         eogm = EogmConfig.from_config(container["eogm"])

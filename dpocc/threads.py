@@ -12,7 +12,7 @@ What. :class:`ThreadTuner` times the training steps and, now and then, tries eac
 thread count for a few steps and keeps the fastest. A step that takes much longer than the chosen
 setting's measured time (the load changed) starts a new trial at once; trials that confirm the
 choice come less and less often. :class:`ThreadTunerCallback` runs it inside a Lightning fit on
-CPU (``threads: auto`` in ``conf/train.yaml``).
+CPU (``threads: auto`` in ``dpocc/conf/train.yaml``).
 
 The thread count changes how some reductions are split, so results of ``auto`` runs can differ
 from run to run in the last bits; a fixed ``threads: N`` makes a CPU run bit-reproducible.

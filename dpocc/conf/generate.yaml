@@ -6,7 +6,7 @@ defaults:
   - grid: paper
   - eogm: paper
 
-# Dataset directory (manifest.json + segments/). conf/data/shards.yaml reads data/sim.
+# Dataset directory (manifest.json + segments/). dpocc/conf/data/shards.yaml reads data/sim.
 out_dir: data/${hydra:runtime.choices.source}
 # Regenerate every segment and the manifest; otherwise finished segments are kept and a run
 # with other settings is refused.
@@ -27,7 +27,8 @@ dataset:
   # Training windows lie in runs of >= min_run consecutive frames with a non-empty dynamic mask
   # and never cross a run [code]; min_run null = sequence_length (20). stride between starts.
   train: {stride: 1, min_run: null}
-  # Validation windows overlap [code] (the paper uses the first 780, see conf/data/shards.yaml).
+  # Validation windows overlap [code] (the paper uses the first 780, see
+  # dpocc/conf/data/shards.yaml).
   val: {stride: 1}
   # Test windows do not overlap [code]: stride null = sequence_length.
   test: {stride: null}

@@ -4,8 +4,8 @@ defaults:
   - _self_
   - data: shards
   - model: double_prong
-  # The networks' widths: paper (the default, conf/model/*.yaml as they are), demo or tiny; the
-  # widths of each network at each size are conf/model_size/<size>/<model>.yaml.
+  # The networks' widths: paper (the default, dpocc/conf/model/*.yaml as they are), demo or
+  # tiny; the widths of each network at each size are dpocc/conf/model_size/<size>/<model>.yaml.
   - size: paper
   - model_size@model: ${size}/${model}
   - stage: one_step

@@ -57,7 +57,7 @@ _POINTS_BINS = 2048
 
 @dataclass(frozen=True)
 class EogmConfig:
-    """Settings of the per-frame pipeline (``conf/eogm/*.yaml``).
+    """Settings of the per-frame pipeline (``dpocc/conf/eogm/*.yaml``).
 
     The source of each default is in docs/decisions.md, under the heading quoted with it.
 

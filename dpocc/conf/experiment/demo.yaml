@@ -10,7 +10,8 @@ stage:
   max_epochs: 2
 data:
   batch_size: 4
-  samples_per_epoch: 120  # 30 steps per epoch; conf/pipeline/demo.yaml gives the slower networks fewer
+  # 30 steps per epoch; dpocc/conf/pipeline/demo.yaml gives the slower networks fewer
+  samples_per_epoch: 120
   val_limit: 16      # the first 16 validation windows
   num_workers: 0
 model:

@@ -1,7 +1,7 @@
 # `python -m dpocc.pipeline cpu_study`: Table I on the simulator at the largest scale a 2-core
 # CPU trains in at most 3 hours (experiments/cpu_study/README.md: the question, the scale chosen
 # from measured step times, the time taken and the reading). Training settings:
-# conf/experiment/cpu_study.yaml.
+# dpocc/conf/experiment/cpu_study.yaml.
 name: cpu_study
 out: outputs/cpu_study
 data_root: null
@@ -18,7 +18,7 @@ generate:
 extra_generate: []
 train:
   - experiment=cpu_study
-  - size=demo                      # conf/model_size/demo/: the widths that fit the time
+  - size=demo                      # dpocc/conf/model_size/demo/: the widths that fit the time
   - test_after_fit=false           # the pipeline's evaluation step scores the test split
 models: [double_prong, mim, predrnnpp, prednet]
 baselines: [persistence, ego_persistence, vacuous]

@@ -16,7 +16,7 @@ extra_generate: []
 train:
   - experiment=demo
   # Narrower networks than the paper's, same architectures and code paths
-  # (conf/model_size/demo/): 212,156 / 135,546 / 38,282 / 120,526 parameters for the double
+  # (dpocc/conf/model_size/demo/): 212,156 / 135,546 / 38,282 / 120,526 parameters for the double
   # prong, MIM, PredRNN++ and PredNet on the 32 x 32 grid, against the paper's 1.9M / 6.9M /
   # 1.6M / 1.2M (README), too slow to train in minutes on 2 CPU cores.
   - size=demo

@@ -1,2 +1,2 @@
 # @package model
-# size=paper: the widths of conf/model/mim.yaml, unchanged.
+# size=paper: the widths of dpocc/conf/model/mim.yaml, unchanged.

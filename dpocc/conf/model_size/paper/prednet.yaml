@@ -1,2 +1,2 @@
 # @package model
-# size=paper: the widths of conf/model/prednet.yaml, unchanged.
+# size=paper: the widths of dpocc/conf/model/prednet.yaml, unchanged.
