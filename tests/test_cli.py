@@ -119,7 +119,7 @@ printf 'reply:%s\\n' "${{COMPREPLY[@]}}"
         (
             "dpocc-generate",
             "dpocc-generate grid=",
-            ["grid=demo", "grid=paper", "grid=small", "grid=tiny"],
+            ["grid=cpu", "grid=demo", "grid=paper", "grid=small", "grid=tiny"],
         ),
     ],
 )
