@@ -1,2 +1,0 @@
-# @package model
-# size=paper: the widths of conf/model/mim.yaml, unchanged.
