@@ -1,7 +1,17 @@
 # @package _global_
 # How much weight should the full-eOGM term get? The paper picked alpha = 10 on validation
-# (paper, IV-B). One job per value, each in its own run directory under multirun/:
-#   python -m dpocc.train experiment=alpha_sweep data.root=...
+# (paper, IV-B). The double prong at the CPU study's scale (experiment/cpu_study.yaml), both
+# stages per job, one job per value (experiments/alpha_sweep/README.md):
+#   python -m dpocc.train experiment=alpha_sweep data.root=outputs/cpu_study/data \
+#       hydra.sweep.dir=outputs/alpha_sweep
+#   python -m dpocc.report --sweep outputs/alpha_sweep --out experiments/alpha_sweep
+# alpha = 0 (the dynamic cells alone) is one more job: loss.alpha=0,1,10,100.
+defaults:
+  - cpu_study
+  - override /model: double_prong
+  - override /size: demo
+stages: [one_step, recursive]
+test_after_fit: true     # every job's test metrics, for the sweep's table
 hydra:
   mode: MULTIRUN
   sweeper:

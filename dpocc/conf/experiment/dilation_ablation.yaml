@@ -1,11 +1,18 @@
 # @package _global_
-# Does the dilated second layer of the dynamic prong help (paper section III-C)? One job per
-# dilation of the dynamic prong's two layers, each in its own run directory under multirun/:
-#   python -m dpocc.train experiment=dilation_ablation data.root=...
+# Does the dilated second layer of the dynamic prong help (paper, III-C)? The double prong at
+# the CPU study's scale (experiment/cpu_study.yaml), both stages per job, its dynamic prong's two
+# layers with dilation (1, 2), the paper's, against (1, 1) (experiments/dilation_ablation/):
+#   python -m dpocc.train experiment=dilation_ablation data.root=outputs/cpu_study/data \
+#       hydra.sweep.dir=outputs/dilation_ablation
+#   python -m dpocc.report --sweep outputs/dilation_ablation --out experiments/dilation_ablation
 defaults:
+  - cpu_study
   - override /model: double_prong
+  - override /size: demo
+stages: [one_step, recursive]
+test_after_fit: true     # every job's test metrics, for the sweep's table
 hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      model.dynamic_dilation: "[1,1],[1,2],[1,3]"
+      model.dynamic_dilation: "[1,2],[1,1]"
