@@ -41,6 +41,7 @@ __all__ = [
     "override_values",
     "read_overrides",
     "run_labels",
+    "run_stage",
     "stage_label",
     "varying_keys",
     "wrap_label",
@@ -125,7 +126,10 @@ def _is_bookkeeping(key: str) -> bool:
     return any(key == e.rstrip(".") or key.startswith(e.rstrip(".") + ".") for e in BOOKKEEPING)
 
 
-def _run_stage(run_dir: Path) -> str | None:
+def run_stage(run_dir: str | Path) -> str | None:
+    """The training stage of a run (``one_step``, ``recursive``): its ``config.yaml``, else its
+    ``metrics.json``; None without either."""
+    run_dir = Path(run_dir)
     config = run_dir / "config.yaml"
     if config.is_file():
         stage = OmegaConf.load(config).get("stage")
@@ -142,7 +146,7 @@ def describe_run(run_dir: str | Path, name: str) -> RunDescription:
     run_dir = Path(run_dir)
     return RunDescription(
         name=name,
-        stage=_run_stage(run_dir),
+        stage=run_stage(run_dir),
         overrides=_parse(read_overrides(run_dir)),
         run_dir=str(run_dir),
     )

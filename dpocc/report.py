@@ -13,6 +13,9 @@ Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. 
   paper's values;
 - ``figure4.png``: MSE, dynamic MSE and IS against prediction time, one curve per model, the
   legend beside the panels;
+- ``curves.png``: each network's validation MSE, dynamic MSE and IS against the optimizer step,
+  one row per training stage (the stage-1 run found through the stage-2 run's ``init_from``),
+  a star at the lowest validation MSE (the checkpoint that is tested);
 - ``figure3_seq<i>.png``: qualitative strips of chosen test windows (inputs, ground truth and each
   model at 0.1, 0.5, 1.0 and 1.5 s) in the paper's colours (occupied red, unknown green, free
   blue) with a key to them, and ``sequence.gif``, one window animated;
@@ -42,7 +45,7 @@ import torch
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.errors import ConfigError, one_line_errors
-from dpocc.labels import describe_run, run_labels, wrap_label
+from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
 from dpocc.viz import eogm_to_rgb
 
 __all__ = [
@@ -249,6 +252,91 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
     return fig
 
 
+def _stage_runs(run_dir: str | Path) -> list[Path]:
+    """The runs that made ``run_dir``: its stage-1 run first (the run its ``init_from``
+    checkpoint lies in), then itself."""
+    from omegaconf import OmegaConf
+
+    run = Path(run_dir)
+    chain = [run]
+    while (chain[0] / "config.yaml").is_file() and len(chain) < 4:
+        init = OmegaConf.load(chain[0] / "config.yaml").get("init_from")
+        if not init:
+            break
+        parent = Path(str(init)).parent.parent  # <run>/checkpoints/<file>.ckpt
+        if not (parent / "config.yaml").is_file():
+            break
+        chain.insert(0, parent)
+    return chain
+
+
+def validation_curves(run_dir: str | Path) -> dict[str, dict[str, tuple[list[int], list[float]]]]:
+    """The validation metrics a run logged to TensorBoard (``<run>/tb``) at each validation:
+    ``{metric: {"steps": [...], "values": [...]}}`` for ``val/mse``, ``val/dynamic_mse``,
+    ``val/is``; steps are optimizer steps."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(Path(run_dir) / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    tags = set(acc.Tags().get("scalars", []))
+    curves = {}
+    for metric in ("mse", "dynamic_mse", "is"):
+        tag = f"val/{metric}"
+        events = acc.Scalars(tag) if tag in tags else []
+        curves[metric] = {"steps": [e.step for e in events], "values": [e.value for e in events]}
+    return curves
+
+
+def figure_curves(results: list[dict[str, Any]], path: Path) -> plt.Figure:
+    """Validation MSE, dynamic MSE and IS against the optimizer step, one row per training
+    stage, one curve per network (its stage-1 run found through ``init_from``); a star marks
+    each run's lowest validation MSE (the checkpoint that is tested)."""
+    from dpocc.labels import STAGE_NAMES
+
+    networks = [r for r in results if not r["baseline"]]
+    chains = [[(run_stage(run), run) for run in _stage_runs(r["run_dir"])] for r in networks]
+    order = {name: i for i, name in enumerate(STAGE_NAMES)}
+    stages = sorted(
+        {st for c in chains for st, _ in c}, key=lambda st: (order.get(st, 99), str(st))
+    )
+    fig, axes = plt.subplots(
+        len(stages), 3, figsize=(13.5, 3.2 * len(stages) + 0.6), layout="constrained", squeeze=False
+    )
+    panels = (
+        ("mse", "validation MSE"),
+        ("dynamic_mse", "validation dynamic MSE"),
+        ("is", "validation IS"),
+    )
+    for row, st in enumerate(stages):
+        for col, (_, title) in enumerate(panels):
+            ax = axes[row, col]
+            ax.set_title(f"{title}, {stage_label(st) or 'stage unknown'}")
+            ax.set_xlabel("optimizer step")
+            ax.grid(alpha=0.3)
+    legend: dict[str, Any] = {}
+    for k, (r, chain) in enumerate(zip(networks, chains, strict=True)):
+        colour = f"C{k}"
+        label = r["label"]  # the network's, without the stage its last run was trained in
+        last = stage_label(chain[-1][0])
+        if last and label.endswith(f", {last}"):
+            label = label[: -len(last) - 2]
+        for st, run in chain:
+            curves = validation_curves(run)
+            best = curves["mse"]["values"]
+            for col, (metric, _) in enumerate(panels):
+                ax = axes[stages.index(st), col]
+                steps, values = curves[metric]["steps"], curves[metric]["values"]
+                (line,) = ax.plot(steps, values, marker="o", ms=3, color=colour)
+                legend.setdefault(label, line)
+                if best:
+                    i = int(np.nanargmin(best))
+                    ax.plot(steps[i], values[i], marker="*", ms=11, color=colour, mec="k", mew=0.5)
+    labels = [wrap_label(name, LEGEND_WIDTH) for name in legend]
+    fig.legend(list(legend.values()), labels, loc="outside right upper", fontsize=8, frameon=False)
+    fig.savefig(path, dpi=130)
+    return fig
+
+
 # What the colours of Figure 3 mean (dpocc.viz.eogm_to_rgb): RGB = (m(O), m(Θ), m(F)).
 COLOUR_KEY = (
     ((1.0, 0.0, 0.0), "occupied, m(O)"),
@@ -425,8 +513,8 @@ def build_report(
         baselines: baseline result directories (``python -m dpocc.evaluate --baseline``).
 
     Returns:
-        Paths written: ``table``, ``figure4``, ``figure3`` (list), ``gif``; and ``rows``, the
-        labels of the Figure 3 prediction rows.
+        Paths written: ``table``, ``figure4``, ``curves`` (with networks), ``figure3`` (list),
+        ``gif``; and ``rows``, the labels of the Figure 3 prediction rows.
     """
     from omegaconf import OmegaConf
     from torch.utils.tensorboard import SummaryWriter
@@ -445,6 +533,10 @@ def build_report(
     writer = SummaryWriter(str(out / "tb"))
     writer.add_text("table1", md)
     writer.add_figure("figure4", fig4)
+    if networks:
+        curves = figure_curves(results, out / "curves.png")
+        writer.add_figure("validation_curves", curves)
+        plt.close(curves)
     extrap = int((networks or results)[0].get("extrap_start") or 5)
     for r in results:
         if r["baseline"] and r["extrap_start"] != extrap:
@@ -457,6 +549,8 @@ def build_report(
     root = data_root or OmegaConf.load(Path(networks[0]["run_dir"]) / "config.yaml").data.root
     ds = ShardDataset(root, split="test")
     written = {"table": str(out / "table1.md"), "figure4": str(out / "figure4.png"), "figure3": []}
+    if networks:
+        written["curves"] = str(out / "curves.png")
     gif_idx = sequences[0] if gif_sequence is None else gif_sequence
     modules = {r["label"]: _load_module(r["run_dir"], extrap) for r in networks}
     base_rows = {r["label"]: r["model"] for r in results if r["baseline"]}

@@ -227,6 +227,7 @@ def test_full_report_from_trained_runs(trained_runs, tmp_path):
     assert list((tmp_path / "report" / "tb").glob("events.out.tfevents.*"))
     table = (tmp_path / "report" / "table1.md").read_text()
     assert "Double-prong" in table and "PredNet" in table
+    assert Path(written["curves"]).stat().st_size > 10_000
 
 
 def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
@@ -288,3 +289,42 @@ def test_pipeline_runs_and_resumes(toy_dataset, tmp_path):
     Pipeline(str(preset)).run()  # everything is done already: nothing is retrained
     assert (tmp_path / "out/runs/prednet/recursive/metrics.json").stat().st_mtime == stamp
     assert scored.stat().st_mtime == base_stamp  # nor scored again
+
+
+def _fake_stage_run(run: Path, stage: str, mse: list[float], init_from: Path | None) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    run.mkdir(parents=True)
+    config = {"stage": {"name": stage}, "init_from": str(init_from) if init_from else None}
+    OmegaConf.save(OmegaConf.create(config), run / "config.yaml")
+    writer = SummaryWriter(str(run / "tb"))
+    for k, value in enumerate(mse):
+        step = 32 * (k + 1)
+        writer.add_scalar("val/mse", value, step)
+        writer.add_scalar("val/dynamic_mse", value / 10, step)
+        writer.add_scalar("val/is", value * 100, step)
+    writer.close()
+
+
+def test_validation_curves_follow_init_from_to_the_stage_1_run(tmp_path):
+    from dpocc.report import _stage_runs, figure_curves, validation_curves
+
+    one, two = tmp_path / "net" / "one_step", tmp_path / "net" / "recursive"
+    _fake_stage_run(one, "one_step", [0.03, 0.02, 0.025], None)
+    _fake_stage_run(two, "recursive", [0.05, 0.04], one / "checkpoints" / "best-epoch001.ckpt")
+    assert _stage_runs(two) == [one, two]
+    curves = validation_curves(one)
+    assert curves["mse"]["steps"] == [32, 64, 96]
+    assert curves["is"]["values"] == pytest.approx([3.0, 2.0, 2.5])
+    result = {"run_dir": str(two), "label": "Double-prong, stage 2", "baseline": False}
+    fig = figure_curves([result], tmp_path / "curves.png")
+    axes = np.asarray(fig.axes[:6]).reshape(2, 3)
+    assert [ax.get_title() for ax in axes[:, 0]] == [
+        "validation MSE, stage 1",
+        "validation MSE, stage 2",
+    ]
+    line, star = axes[0, 0].get_lines()
+    assert list(line.get_ydata()) == pytest.approx([0.03, 0.02, 0.025])
+    assert (list(star.get_xdata()), list(star.get_ydata())) == ([64], pytest.approx([0.02]))
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["Double-prong"]
+    assert (tmp_path / "curves.png").stat().st_size > 10_000
