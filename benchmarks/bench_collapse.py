@@ -82,7 +82,7 @@ def run(model: str, output: str, data: Path, steps: int, report: set[int]) -> li
         loader.sampler.set_epoch(step)
         for batch in loader:
             raw.clear()
-            pred = module(batch["masses"], batch["mask"], normalize=False)
+            pred = module(batch["masses"], batch["mask"])
             loss, _ = module._loss(batch, pred)
             opt.zero_grad()
             loss.backward()

@@ -15,7 +15,6 @@ predicted frames, per horizon step.
 
 from __future__ import annotations
 
-import inspect
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -99,6 +98,20 @@ def metric_results(metrics: nn.ModuleDict) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _without_normalize(net: Mapping[str, Any]) -> dict[str, Any]:
+    """A network config without the double prong's former ``normalize`` key (checkpoints made
+    before it was removed hold ``normalize: false``: what the network always does now). A true
+    value is refused: the fusion's normalization is ``loss.train_fusion_normalized`` now."""
+    net = dict(net)
+    if "normalize" in net and str(net.get("_target_", "")).endswith("DoubleProng"):
+        if net.pop("normalize"):
+            raise ValueError(
+                "model.normalize=true: the double prong returns the unnormalized fusion and its "
+                "conflict; set loss.train_fusion_normalized=true to train on the normalized one"
+            )
+    return net
+
+
 class OccupancyForecaster(L.LightningModule):
     """Train and evaluate any :class:`dpocc.models.Forecaster` network.
 
@@ -137,6 +150,7 @@ class OccupancyForecaster(L.LightningModule):
         else:
             if isinstance(net, DictConfig):
                 net = OmegaConf.to_container(net, resolve=True)
+            net = _without_normalize(net)
             self.save_hyperparameters()
             self.net = instantiate(net)
         # What the run was started with (its overrides, the stage), logged beside the
@@ -160,7 +174,6 @@ class OccupancyForecaster(L.LightningModule):
         self.train_fusion_normalized = bool(train_fusion_normalized)
         self.eval_fusion_normalized = bool(eval_fusion_normalized)
         self.figure_every_n_epochs = int(figure_every_n_epochs)
-        self._takes_normalize = "normalize" in inspect.signature(self.net.forward).parameters
         self.val_metrics = metric_set(self.horizon)
         self.test_metrics = metric_set(self.horizon)
         self.results: dict[str, dict[str, Any]] = {}
@@ -183,15 +196,20 @@ class OccupancyForecaster(L.LightningModule):
         self.test_metrics = metric_set(self.horizon).to(device)
 
     # ------------------------------------------------------------------ forward
-    def forward(
-        self, masses: torch.Tensor, mask: torch.Tensor, *, normalize: bool | None = None
-    ) -> Any:
-        """Run the network on windows ``masses (B, T, 2, H, W)``, ``mask (B, T, H, W)``."""
-        kwargs: dict[str, Any] = {"extrap_start": self.extrap_start}
-        if self._takes_normalize and normalize is not None:
-            kwargs["normalize"] = normalize
+    def forward(self, masses: torch.Tensor, mask: torch.Tensor) -> Any:
+        """Run the network on windows ``masses (B, T, 2, H, W)``, ``mask (B, T, H, W)``; its
+        :class:`dpocc.models.Prediction` (the double prong's: the unnormalized fusion and its
+        conflict ``K``)."""
         needs_mask = getattr(self.net, "needs_mask", False)
-        return self.net(masses, mask if needs_mask else None, **kwargs)
+        return self.net(masses, mask if needs_mask else None, extrap_start=self.extrap_start)
+
+    @staticmethod
+    def _fused(pred: Any, normalized: bool) -> torch.Tensor:
+        """``pred.masses``, divided by ``1 - K`` when ``normalized`` and the network fused two
+        predictions (it returned their conflict ``K``)."""
+        if normalized and pred.conflict is not None:
+            return evidential.renormalize(pred.masses, pred.conflict)
+        return pred.masses
 
     def _check_batch(self, batch: Mapping[str, torch.Tensor]) -> None:
         t = batch["masses"].shape[1]
@@ -205,16 +223,16 @@ class OccupancyForecaster(L.LightningModule):
         self, batch: Mapping[str, torch.Tensor], pred: Any = None
     ) -> tuple[torch.Tensor, dict[str, Any]]:
         """Training loss of ``batch``; ``pred`` is the network's output when already computed
-        (with the training fusion setting)."""
+        (:meth:`forward`'s)."""
         self._check_batch(batch)
         if pred is None:
-            pred = self(batch["masses"], batch["mask"], normalize=self.train_fusion_normalized)
+            pred = self(batch["masses"], batch["mask"])
         s = slice(self.first_target, None)
         dyn = pred.dynamic[:, s] if pred.dynamic is not None else None
         terms = forecast_loss(
             batch["masses"][:, s],
             batch["mask"][:, s],
-            pred.masses[:, s],
+            self._fused(pred, self.train_fusion_normalized)[:, s],
             dyn,
             alpha=self.alpha,
             masked_weight=self.masked_weight,
@@ -256,31 +274,26 @@ class OccupancyForecaster(L.LightningModule):
 
         The double prong's fusion is renormalized here when ``eval_fusion_normalized`` is set.
         """
-        return self._eval_masses(self(batch["masses"], batch["mask"], normalize=False), False)
+        return self._eval_masses(self(batch["masses"], batch["mask"]))
 
-    def _eval_masses(self, pred: Any, normalized: bool) -> torch.Tensor:
-        """Predicted frames of a network output made with ``normalize=normalized``."""
-        masses = pred.masses
-        if pred.conflict is not None and self.eval_fusion_normalized and not normalized:
-            masses = evidential.renormalize(masses, pred.conflict)
+    def _eval_masses(self, pred: Any) -> torch.Tensor:
+        """The predicted frames of a network output (:meth:`forward`'s), as evaluated."""
+        masses = self._fused(pred, self.eval_fusion_normalized)
         return masses[:, self.first_target :].float().clamp(0.0, 1.0)
 
     def _evaluate(
         self, batch: Mapping[str, torch.Tensor], metrics: nn.ModuleDict, pred: Any = None
     ) -> torch.Tensor:
-        """Update ``metrics`` on ``batch``; ``pred`` is an output made with ``normalize=False``
-        (or the training setting when that equals the evaluation one), else computed here."""
+        """Update ``metrics`` on ``batch``; ``pred`` is :meth:`forward`'s output when already
+        computed."""
         self._check_batch(batch)
-        if pred is None or (self.train_fusion_normalized and not self.eval_fusion_normalized):
-            pred = self.predict_masses(batch)
-        else:
-            pred = self._eval_masses(pred, self.train_fusion_normalized)
+        pred = self.predict_masses(batch) if pred is None else self._eval_masses(pred)
         s = slice(self.first_target, None)
         score_batch(batch["masses"][:, s], batch["mask"][:, s], pred, metrics)
         return pred
 
     def validation_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
-        out = self(batch["masses"], batch["mask"], normalize=self.train_fusion_normalized)
+        out = self(batch["masses"], batch["mask"])
         loss, _ = self._loss(batch, out)
         self.log("val/loss", loss, on_epoch=True, sync_dist=True, batch_size=len(batch["masses"]))
         pred = self._evaluate(batch, self.val_metrics, out)

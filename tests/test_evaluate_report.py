@@ -71,11 +71,11 @@ def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_data
     batch = {"masses": item["masses"][None], "mask": item["mask"][None]}
     with torch.no_grad():
         evaluated = module.predict_masses(batch)
-        raw = module.net(batch["masses"], batch["mask"], extrap_start=5, normalize=False)
-        normalized = module.net(batch["masses"], batch["mask"], extrap_start=5, normalize=True)
+        raw = module.net(batch["masses"], batch["mask"], extrap_start=5)
     expected = evidential.renormalize(raw.masses, raw.conflict)[:, 5:]
     assert torch.allclose(evaluated, expected, atol=1e-6)
-    assert torch.allclose(evaluated, normalized.masses[:, 5:], atol=1e-5)
+    dempster = evidential.combine(raw.static, raw.dynamic, normalize=True)[:, 5:]
+    assert torch.allclose(evaluated, dempster, atol=1e-5)
     assert raw.conflict[:, 5:].max() > 0  # renormalization changed something: the test can fail
     assert not torch.allclose(evaluated, raw.masses[:, 5:], atol=1e-6)
 

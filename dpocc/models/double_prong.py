@@ -9,10 +9,11 @@ fused with Dempster's rule (:func:`dpocc.evidential.combine`) into the full eOGM
 Parameters: static prong 1,603,198, dynamic prong 275,518, total 1,878,716 (docs/decisions.md,
 "Parameter counts").
 
-Training uses the unnormalized fusion (``normalize=False``: the numerators of Dempster's rule
-without the division by ``1 - K``, "for training stability" [paper]); evaluation renormalizes
-(``normalize=True``, or ``dpocc.evidential.renormalize(prediction.masses, prediction.conflict)``).
-Both are valid masses. The conflict ``K`` is always returned.
+The network returns the unnormalized fusion (the numerators of Dempster's rule without the
+division by ``1 - K``, on which the paper trains "for training stability") and the conflict
+``K``; evaluation renormalizes it (``dpocc.evidential.renormalize(prediction.masses,
+prediction.conflict)``, done by :class:`dpocc.forecaster.OccupancyForecaster`). Both are valid
+masses.
 """
 
 from __future__ import annotations
@@ -42,8 +43,6 @@ class DoubleProng(Forecaster):
             prong's second layer is 2-dilated); see :mod:`dpocc.models.prednet` for
             which convolutions it applies to.
         kernel_size: filter size of every convolution (3).
-        normalize: default of :meth:`forward`'s ``normalize``: False (training) returns the
-            unnormalized fusion.
         channels_last, return_errors, checkpoint, output: passed to both prongs (see
             :class:`PredNet`). With the default residual head each prong starts by repeating
             its own latest input, so the untrained fusion is persistence of the full eOGM.
@@ -66,7 +65,6 @@ class DoubleProng(Forecaster):
         static_dilation: int | Sequence[int] = 1,
         dynamic_dilation: int | Sequence[int] = (1, 2),
         kernel_size: int = 3,
-        normalize: bool = False,
         channels_last: bool = True,
         return_errors: bool = True,
         checkpoint: bool = False,
@@ -86,9 +84,6 @@ class DoubleProng(Forecaster):
         self.dynamic_prong = PredNet(
             dynamic_stack_sizes, dynamic_r_stack_sizes, dynamic_dilation, **common
         )
-        if not isinstance(normalize, bool):
-            raise TypeError(f"DoubleProng: normalize must be a bool, got {normalize!r}")
-        self.normalize = normalize
         self.downsampling = math.lcm(
             self.static_prong.downsampling, self.dynamic_prong.downsampling
         )
@@ -103,7 +98,6 @@ class DoubleProng(Forecaster):
         mask: Tensor | None = None,
         *,
         extrap_start: int | None = None,
-        normalize: bool | None = None,
     ) -> Prediction:
         """Predict full, static and dynamic eOGMs.
 
@@ -112,7 +106,6 @@ class DoubleProng(Forecaster):
             mask: ``(B, T, H, W)`` binary dynamic mask (bool or 0/1 values).
             extrap_start: None (teacher forcing) or the first step whose input is replaced by
                 the model's prediction; each prong feeds back its own prong prediction.
-            normalize: overrides the constructor's ``normalize`` for this call.
 
         Returns:
             :class:`Prediction` with ``masses`` (fused), ``static``, ``dynamic`` (the prongs,
@@ -125,13 +118,10 @@ class DoubleProng(Forecaster):
             if not bool(binary.all()):
                 bad = mask[~binary][0].item()
                 raise ValueError(f"DoubleProng: mask must be binary (0 or 1), found value {bad}")
-        norm = self.normalize if normalize is None else normalize
-        if not isinstance(norm, bool):
-            raise TypeError(f"DoubleProng: normalize must be a bool or None, got {normalize!r}")
         static_in, dynamic_in = split_static_dynamic(masses, mask)
         static = self.static_prong(static_in, extrap_start=extrap_start)
         dynamic = self.dynamic_prong(dynamic_in, extrap_start=extrap_start)
-        fused, k = combine(static.masses, dynamic.masses, normalize=norm, return_conflict=True)
+        fused, k = combine(static.masses, dynamic.masses, normalize=False, return_conflict=True)
         errors = None
         if static.errors is not None and dynamic.errors is not None:
             errors = [*static.errors, *dynamic.errors]

@@ -166,7 +166,6 @@ def separate_gate_double_prong(model: DoubleProng) -> DoubleProng:
         static_dilation=model.static_prong.dilation,
         dynamic_dilation=model.dynamic_prong.dilation,
         kernel_size=model.static_prong.kernel_size,
-        normalize=model.normalize,
     )
     copy.static_prong = SeparateGatePredNet.from_fused(model.static_prong)
     copy.dynamic_prong = SeparateGatePredNet.from_fused(model.dynamic_prong)

@@ -51,21 +51,20 @@ def test_each_prong_sees_only_its_part(small_model, inputs):
     assert not torch.allclose(outside.static, base.static)
 
 
-@pytest.mark.parametrize("normalize", [False, True])
-def test_fusion_is_dempsters_rule_of_the_prong_outputs(small_model, inputs, normalize):
-    model = small_model("double_prong", normalize=normalize)
+def test_fusion_is_dempsters_rule_of_the_prong_outputs_unnormalized(small_model, inputs):
+    model = small_model("double_prong")
     masses, mask = inputs(t=4)
     with torch.no_grad():
         pred = model(masses, mask)
-    expected = evidential.combine(pred.static, pred.dynamic, normalize=normalize)
+    expected = evidential.combine(pred.static, pred.dynamic, normalize=False)
     torch.testing.assert_close(pred.masses, expected)
     torch.testing.assert_close(pred.conflict, evidential.conflict(pred.static, pred.dynamic))
     assert pred.conflict.shape == (2, 4, 16, 16) and pred.conflict.max() > 0
-    # renormalizing the training output gives the evaluation output
-    with torch.no_grad():
-        other = model(masses, mask, normalize=not normalize)
-    unnorm, norm = (pred, other) if not normalize else (other, pred)
-    torch.testing.assert_close(evidential.renormalize(unnorm.masses, unnorm.conflict), norm.masses)
+    # renormalizing by the returned conflict gives Dempster's rule with its normalization
+    torch.testing.assert_close(
+        evidential.renormalize(pred.masses, pred.conflict),
+        evidential.combine(pred.static, pred.dynamic, normalize=True),
+    )
 
 
 def _make_vacuous(prong):
@@ -78,7 +77,7 @@ def _make_vacuous(prong):
 @pytest.mark.parametrize("normalize", [False, True])
 @pytest.mark.parametrize("vacuous", ["dynamic", "static"])
 def test_vacuous_prong_leaves_the_other_prongs_prediction(small_model, inputs, normalize, vacuous):
-    model = small_model("double_prong", normalize=normalize, output="paper")
+    model = small_model("double_prong", output="paper")
     _make_vacuous(getattr(model, f"{vacuous}_prong"))
     masses, mask = inputs(t=4)
     with torch.no_grad():
@@ -86,9 +85,10 @@ def test_vacuous_prong_leaves_the_other_prongs_prediction(small_model, inputs, n
     other = pred.static if vacuous == "dynamic" else pred.dynamic
     assert torch.count_nonzero(getattr(pred, vacuous)) == 0
     assert other.abs().max() > 0.05
+    fused = evidential.renormalize(pred.masses, pred.conflict) if normalize else pred.masses
     # exact when unnormalized; Dempster's normalizer 1 - K = 1 may round by an ulp
     tol = {"atol": 1e-6, "rtol": 1e-6} if normalize else {"atol": 0.0, "rtol": 0.0}
-    torch.testing.assert_close(pred.masses, other, **tol)
+    torch.testing.assert_close(fused, other, **tol)
     assert torch.count_nonzero(pred.conflict) == 0
 
 
@@ -134,5 +134,38 @@ def test_mask_errors(small_model, inputs):
         model(masses, mask[:, :2])
     with pytest.raises(ValueError, match=r"mask must be binary .* 0\.5"):
         model(masses, mask.float() * 0.5)
-    with pytest.raises(TypeError, match="normalize"):
-        model(masses, mask, normalize="yes")
+
+
+def test_a_network_config_with_the_former_normalize_key_loads_or_is_refused():
+    from dpocc.forecaster import OccupancyForecaster
+
+    config = {
+        "_target_": "dpocc.models.DoubleProng",
+        "static_stack_sizes": [2, 4, 8],
+        "dynamic_stack_sizes": [2, 4],
+    }
+    old = OccupancyForecaster({**config, "normalize": False}, sequence_length=4)
+    assert "normalize" not in old.hparams["net"]  # what checkpoints made before it hold
+    with pytest.raises(ValueError, match=r"loss\.train_fusion_normalized=true"):
+        OccupancyForecaster({**config, "normalize": True}, sequence_length=4)
+
+
+@pytest.mark.parametrize("normalized", [False, True])
+def test_the_module_trains_on_the_fusion_the_loss_setting_names(small_model, inputs, normalized):
+    from dpocc.forecaster import OccupancyForecaster
+    from dpocc.losses import forecast_loss
+
+    net = small_model("double_prong")
+    module = OccupancyForecaster(
+        net, sequence_length=4, extrap_start=2, train_fusion_normalized=normalized
+    )
+    masses, mask = inputs(t=4)
+    with torch.no_grad():
+        loss, _ = module._loss({"masses": masses, "mask": mask})
+        pred = net(masses, mask, extrap_start=2)
+        fused = evidential.renormalize(pred.masses, pred.conflict) if normalized else pred.masses
+        expected = forecast_loss(
+            masses[:, 2:], mask[:, 2:], fused[:, 2:], pred.dynamic[:, 2:], alpha=10.0
+        ).total
+    torch.testing.assert_close(loss, expected)
+    assert pred.conflict[:, 2:].max() > 0  # the two settings differ: the test can fail

@@ -41,7 +41,7 @@ def test_untrained_double_prong_fuses_the_persistence_of_each_prong(inputs):
     model = _small("double_prong")
     masses, mask = inputs(t=4)
     with torch.no_grad():
-        pred = model(masses, mask, normalize=True)
+        pred = model(masses, mask)
     static, dynamic = split_static_dynamic(masses, mask)
     for t in range(1, 4):
         torch.testing.assert_close(pred.static[:, t], _persist(static[:, t - 1]), atol=1e-6, rtol=0)
@@ -49,7 +49,8 @@ def test_untrained_double_prong_fuses_the_persistence_of_each_prong(inputs):
             pred.dynamic[:, t], _persist(dynamic[:, t - 1]), atol=1e-6, rtol=0
         )
         fused = evidential.combine(_persist(static[:, t - 1]), _persist(dynamic[:, t - 1]))
-        torch.testing.assert_close(pred.masses[:, t], fused, atol=1e-6, rtol=1e-5)
+        normalized = evidential.renormalize(pred.masses[:, t], pred.conflict[:, t])
+        torch.testing.assert_close(normalized, fused, atol=1e-6, rtol=1e-5)
 
 
 def _heads(model):

@@ -79,12 +79,14 @@ def test_predictions_are_valid_for_random_weights_and_inputs(
         _scramble(model, scale, seed)
         masses, mask = inputs(t=4, seed=seed)
         with torch.no_grad():
-            kwargs = {"normalize": True} if name == "double_prong" and seed == 1 else {}
-            pred = model(masses, mask, extrap_start=extrap_start, **kwargs)
+            pred = model(masses, mask, extrap_start=extrap_start)
         for field in ("masses", "static", "dynamic"):
             value = getattr(pred, field)
             if value is not None:
                 evidential.validate(value, name=f"{name}.{field}", atol=1e-6)
+        if pred.conflict is not None:  # the renormalized fusion, as evaluated, is valid too
+            normalized = evidential.renormalize(pred.masses, pred.conflict)
+            evidential.validate(normalized, name=f"{name}.normalized", atol=1e-6)
         total = pred.masses.sum(dim=2)
         seen_clipped |= bool((total > 1 - 1e-6).any())
         seen_interior |= bool(((total > 0.01) & (total < 0.99)).any())

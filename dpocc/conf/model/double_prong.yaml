@@ -11,9 +11,6 @@ static_dilation: 1
 # "Dilation of the dynamic prong"; docs/models.md, "Dilation").
 dynamic_dilation: [1, 2]
 kernel_size: 3                    # all convolutions 3x3, same padding, with bias (authors' code)
-# Unnormalized Dempster fusion for training (paper section IV-B); evaluation passes
-# normalize=True to forward() or renormalizes with the returned conflict.
-normalize: false
 channels_last: true               # execution only: NHWC convolutions, same function
 return_errors: true               # PredNet error units in Prediction.errors
 checkpoint: false                 # execution only: per-step activation checkpointing
