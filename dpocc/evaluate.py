@@ -25,42 +25,16 @@ import hydra
 import lightning as L
 from omegaconf import OmegaConf
 
+from dpocc import rundir
 from dpocc.errors import ConfigError, one_line_errors
-from dpocc.forecaster import (
-    METRIC_NAMES,
-    OccupancyForecaster,
-    metric_results,
-    metric_set,
-    score_batch,
-)
+from dpocc.forecaster import OccupancyForecaster
+from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch
 from dpocc.quiet import quiet_lightning
+from dpocc.rundir import find_checkpoint
 
-__all__ = ["evaluate_baseline", "evaluate_run", "find_checkpoint", "main"]
+__all__ = ["evaluate_baseline", "evaluate_run", "main"]
 
 PAPER_EXTRAP_START = 5  # 5 input frames, 15 predicted (docs/decisions.md, "Window length")
-
-
-def find_checkpoint(run_dir: Path, which: str = "best") -> Path:
-    """Resolve ``best``, ``last`` or a path to a checkpoint file of ``run_dir``."""
-    if which not in ("best", "last"):
-        path = Path(which)
-        if not path.is_file():
-            raise FileNotFoundError(f"--checkpoint {path}: no such file")
-        return path
-    ckpt_dir = run_dir / "checkpoints"
-    if which == "best":
-        metrics = run_dir / "metrics.json"
-        if metrics.is_file():
-            best = json.loads(metrics.read_text()).get("best_checkpoint")
-            if best and (run_dir / best).is_file():  # relative to the run (absolute before)
-                return run_dir / best
-        candidates = sorted(ckpt_dir.glob("best-*.ckpt"))
-        if candidates:
-            return candidates[-1]
-    last = ckpt_dir / "last.ckpt"
-    if last.is_file():
-        return last
-    raise FileNotFoundError(f"{run_dir}: no {which} checkpoint under {ckpt_dir}")
 
 
 def _write_csv(path: Path, results: dict[str, Any], step_seconds: float) -> None:
@@ -105,7 +79,7 @@ def evaluate_run(
         with, per metric, ``mean``, ``se``, ``per_step``, ``per_step_se``, ``count``.
     """
     run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.yaml"
+    cfg_path = run_dir / rundir.CONFIG
     if not cfg_path.is_file():
         raise FileNotFoundError(
             f"{run_dir}: no config.yaml; is this a dpocc training run directory?"
@@ -147,7 +121,7 @@ def evaluate_run(
         "step_seconds": step_seconds,
         **metrics,
     }
-    out = run_dir / "eval"
+    out = run_dir / rundir.EVAL
     out.mkdir(exist_ok=True)
     (out / f"{split}_metrics.json").write_text(json.dumps(results, indent=2))
     _write_csv(out / f"{split}_metrics.csv", metrics, step_seconds)

@@ -593,7 +593,7 @@ def _hydra_entry(cfg: Any) -> None:
 def _hydra_main() -> None:
     import hydra
 
-    from dpocc.cli import CONF_PATH
+    from dpocc.conf import CONF_PATH
 
     hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="generate")(_hydra_entry)()
 

@@ -33,6 +33,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from dpocc.rundir import CONFIG, METRICS, OVERRIDES
+
 __all__ = [
     "BOOKKEEPING",
     "STAGE_NAMES",
@@ -92,7 +94,7 @@ class RunDescription:
 def read_overrides(run_dir: str | Path) -> list[str]:
     """The overrides a run was started with: its ``overrides.yaml`` (written by ``dpocc.train``),
     else Hydra's ``.hydra/overrides.yaml`` (other Hydra apps); [] without either."""
-    for path in (Path(run_dir) / "overrides.yaml", Path(run_dir) / ".hydra" / "overrides.yaml"):
+    for path in (Path(run_dir) / OVERRIDES, Path(run_dir) / ".hydra" / "overrides.yaml"):
         if path.is_file():
             return [str(o) for o in OmegaConf.load(path)]
     return []
@@ -130,12 +132,12 @@ def run_stage(run_dir: str | Path) -> str | None:
     """The training stage of a run (``one_step``, ``recursive``): its ``config.yaml``, else its
     ``metrics.json``; None without either."""
     run_dir = Path(run_dir)
-    config = run_dir / "config.yaml"
+    config = run_dir / CONFIG
     if config.is_file():
         stage = OmegaConf.load(config).get("stage")
         if stage is not None and stage.get("name"):
             return str(stage.name)
-    metrics = run_dir / "metrics.json"
+    metrics = run_dir / METRICS
     if metrics.is_file():
         return json.loads(metrics.read_text()).get("stage")
     return None

@@ -31,9 +31,12 @@ import numpy as np
 import torch
 from torchmetrics import Metric
 
+from dpocc import evidential
+
 __all__ = [
     "CLASS_NAMES",
     "FREE_THRESHOLD",
+    "METRIC_NAMES",
     "OCCUPIED_THRESHOLD",
     "DynamicCellMSE",
     "DynamicMSE",
@@ -42,7 +45,10 @@ __all__ = [
     "dynamic_cell_mse",
     "dynamic_mse",
     "image_similarity",
+    "metric_results",
+    "metric_set",
     "occupancy_mse",
+    "score_batch",
 ]
 
 OCCUPIED_THRESHOLD = 0.85
@@ -687,3 +693,70 @@ class ImageSimilarity(_PerStepMetric):
     def _frame_values(self, target, pred, mask):
         terms = _is_terms(target, pred, self.occupied, self.free, self.chunk, check_values=True)
         return terms.sum(dim=-1)
+
+
+# ---------------------------------------------------------------- the evaluation's metric set
+METRIC_NAMES = ("mse", "dynamic_mse", "dynamic_cell_mse", "is")
+
+
+def metric_set(horizon: int) -> torch.nn.ModuleDict:
+    """The evaluation metrics (:data:`METRIC_NAMES`) over ``horizon`` predicted steps."""
+    return torch.nn.ModuleDict(
+        {
+            "mse": OccupancyMSE(horizon),
+            "dynamic_mse": DynamicMSE(horizon),
+            "dynamic_cell_mse": DynamicCellMSE(horizon),
+            "is": ImageSimilarity(horizon),
+        }
+    )
+
+
+def _to_float(x: Any) -> float:
+    return float(x.item()) if isinstance(x, torch.Tensor) else float(x)
+
+
+def score_batch(
+    target_masses: torch.Tensor,
+    mask: torch.Tensor,
+    predicted_masses: torch.Tensor,
+    metrics: torch.nn.ModuleDict,
+) -> None:
+    """Update ``metrics`` (:func:`metric_set`) with one batch of predicted frames.
+
+    The metrics run on pignistic ``p(O)`` grids clamped to [0, 1]. Networks and baselines are
+    scored by this function alone.
+
+    Args:
+        target_masses: ``(B, K, 2, H, W)`` true masses of the ``K`` predicted frames.
+        mask: ``(B, K, H, W)`` dynamic masks (0 / 1) of those frames.
+        predicted_masses: ``(B, K, 2, H, W)`` predicted masses.
+        metrics: the metrics of ``K`` steps.
+    """
+    p_true = evidential.pignistic(target_masses.float()).clamp(0.0, 1.0)
+    p_pred = evidential.pignistic(predicted_masses.float()).clamp(0.0, 1.0)
+    mask = mask.float()
+    metrics["mse"].update(p_true, p_pred)
+    metrics["dynamic_mse"].update(p_true, p_pred, mask)
+    metrics["dynamic_cell_mse"].update(p_true, p_pred, mask)
+    metrics["is"].update(p_true, p_pred)
+
+
+def metric_results(metrics: torch.nn.ModuleDict) -> dict[str, dict[str, Any]]:
+    """Compute and reset ``metrics``.
+
+    Returns:
+        Per metric name: ``mean`` and ``se`` (float), ``per_step`` and ``per_step_se`` (one
+        float per predicted step), ``count`` (windows per step).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for name in METRIC_NAMES:
+        res = metrics[name].compute()
+        metrics[name].reset()
+        out[name] = {
+            "mean": _to_float(res["mean"]),
+            "se": _to_float(res["se"]),
+            "per_step": [float(v) for v in res["per_step"].tolist()],
+            "per_step_se": [float(v) for v in res["per_step_se"].tolist()],
+            "count": [int(c) for c in res["count"].tolist()],
+        }
+    return out

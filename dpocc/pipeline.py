@@ -31,7 +31,8 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from dpocc.cli import CONF_DIR as _CONF
+from dpocc import rundir
+from dpocc.conf import CONF_DIR as _CONF
 from dpocc.errors import ConfigError, DpoccError, full_error, one_line_errors
 
 __all__ = ["Pipeline", "main"]
@@ -124,10 +125,10 @@ class Pipeline:
 
     def train(self, model: str, stage: str) -> Path:
         run = self.run_dir(model, stage)
-        if (run / "metrics.json").is_file():
+        if (run / rundir.METRICS).is_file():
             print(f"done already: {run}")
             return run
-        if (run / "config.yaml").is_file():  # started: everything else comes from its config
+        if (run / rundir.CONFIG).is_file():  # started: everything else comes from its config
             _run([self.python, "-m", "dpocc.train", f"resume={run}"])
             return run
         cmd = [
@@ -147,15 +148,12 @@ class Pipeline:
         return run
 
     def _stage1_checkpoint(self, model: str) -> Path:
-        from dpocc.evaluate import find_checkpoint
-
-        return find_checkpoint(self.run_dir(model, "one_step"), "best")
+        return rundir.find_checkpoint(self.run_dir(model, "one_step"), "best")
 
     def evaluate(self, run: Path) -> None:
-        from dpocc.evaluate import find_checkpoint
 
-        result = run / "eval" / "test_metrics.json"
-        ckpt = find_checkpoint(run, "best")
+        result = rundir.eval_metrics(run, "test")
+        ckpt = rundir.find_checkpoint(run, "best")
         if result.is_file() and result.stat().st_mtime > ckpt.stat().st_mtime:
             print(f"evaluated already: {result}")
             return

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -42,11 +41,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from dpocc import rundir
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
-from dpocc.viz import eogm_to_rgb
+from dpocc.viz import BASELINE_STYLE, DISPLAY_NAMES, eogm_to_rgb, figure3, text_inches
 
 __all__ = [
     "DISPLAY_NAMES",
@@ -59,18 +59,7 @@ __all__ = [
     "write_gif",
 ]
 
-DISPLAY_NAMES = {
-    "DoubleProng": "Double-prong",
-    "MIM": "MIM",
-    "PredRNNpp": "PredRNN++",
-    "PredNet": "PredNet",
-}
 ORDER = ["DoubleProng", "MIM", "PredRNNpp", "PredNet"]
-BASELINE_STYLE = {  # dashed and grey, so that the networks stand out in Figure 4
-    "persistence": {"color": "0.25", "marker": "s"},
-    "ego_persistence": {"color": "0.5", "marker": "^"},
-    "vacuous": {"color": "0.7", "marker": "x"},
-}
 
 # Table I of the paper (docs/decisions.md, "Table I"): params, MSE x1e-2, dynamic MSE x1e-3, IS.
 PAPER_TABLE = {
@@ -79,15 +68,14 @@ PAPER_TABLE = {
     "PredRNNpp": ("1.8M", 3.45, 2.38, 7.08),
     "PredNet": ("1.2M", 3.50, 2.53, 7.58),
 }
-FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (paper, Figure 3)
 
 
 def _result_path(run: Path, split: str, baseline: bool) -> Path:
-    run_file = run / "eval" / f"{split}_metrics.json"
+    run_file = rundir.eval_metrics(run, split)
     base_file = run / f"{split}_metrics.json"
     if not baseline and run_file.is_file():
         return run_file
-    if base_file.is_file() and (baseline or not (run / "config.yaml").is_file()):
+    if base_file.is_file() and (baseline or not (run / rundir.CONFIG).is_file()):
         return base_file
     if baseline:
         raise FileNotFoundError(
@@ -209,12 +197,6 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
 
 
 LEGEND_WIDTH = 26  # characters per line of a Figure 4 legend entry
-ROW_LABEL_WIDTH = 18  # characters per line of a Figure 3 row label (written across)
-
-
-def _text_inches(chars: int, fontsize: float) -> float:
-    """About the width of ``chars`` characters of DejaVu Sans at ``fontsize`` points."""
-    return chars * 0.62 * fontsize / 72
 
 
 def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
@@ -224,7 +206,7 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
     legend_labels = [wrap_label(r["label"], LEGEND_WIDTH) for r in results]
     lines = sum(label.count("\n") + 1 for label in legend_labels)
     longest = max((len(x) for label in legend_labels for x in label.splitlines()), default=0)
-    width = 12.0 + _text_inches(longest, 8) + 0.8
+    width = 12.0 + text_inches(longest, 8) + 0.8
     height = max(3.8, 0.19 * lines + 0.9)
     fig, axes = plt.subplots(1, 3, figsize=(width, height), layout="constrained")
     panels = (("mse", "MSE", 1.0), ("dynamic_mse", "dynamic MSE", 1.0), ("is", "IS", 1.0))
@@ -259,12 +241,12 @@ def _stage_runs(run_dir: str | Path) -> list[Path]:
 
     run = Path(run_dir)
     chain = [run]
-    while (chain[0] / "config.yaml").is_file() and len(chain) < 4:
-        init = OmegaConf.load(chain[0] / "config.yaml").get("init_from")
+    while (chain[0] / rundir.CONFIG).is_file() and len(chain) < 4:
+        init = OmegaConf.load(chain[0] / rundir.CONFIG).get("init_from")
         if not init:
             break
         parent = Path(str(init)).parent.parent  # <run>/checkpoints/<file>.ckpt
-        if not (parent / "config.yaml").is_file():
+        if not (parent / rundir.CONFIG).is_file():
             break
         chain.insert(0, parent)
     return chain
@@ -337,97 +319,13 @@ def figure_curves(results: list[dict[str, Any]], path: Path) -> plt.Figure:
     return fig
 
 
-# What the colours of Figure 3 mean (dpocc.viz.eogm_to_rgb): RGB = (m(O), m(Θ), m(F)).
-COLOUR_KEY = (
-    ((1.0, 0.0, 0.0), "occupied, m(O)"),
-    ((0.0, 1.0, 0.0), "unknown (occluded or unseen), m(Θ)"),
-    ((0.0, 0.0, 1.0), "free, m(F)"),
-)
-
-
 def _load_module(run_dir: str, extrap_start: int) -> Any:
-    from dpocc.evaluate import find_checkpoint
     from dpocc.forecaster import OccupancyForecaster
 
-    ckpt = find_checkpoint(Path(run_dir), "best")
+    ckpt = rundir.find_checkpoint(Path(run_dir), "best")
     module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
     module.configure_evaluation(extrap_start)
     return module.eval()
-
-
-def figure3(
-    inputs: torch.Tensor,
-    truth: torch.Tensor,
-    predictions: dict[str, torch.Tensor],
-    path: Path | None = None,
-    step_seconds: float = 0.1,
-    times: Sequence[float] = FIGURE3_TIMES,
-    one_step: bool = False,
-) -> plt.Figure:
-    """Qualitative strip of one window, with a key to the colours under it.
-
-    Args:
-        inputs: input masses ``(T_in, 2, H, W)``.
-        truth: true masses of the predicted frames ``(T_out, 2, H, W)``.
-        predictions: label -> predicted masses ``(T_out, 2, H, W)``; the labels are the row
-            names, wrapped to lines of :data:`ROW_LABEL_WIDTH` characters (the figure grows to
-            fit them).
-        times: prediction times to show, seconds after the last input.
-        one_step: the predictions are one-step (teacher forcing, stage 1): each frame from the
-            true frames before it, so columns are frame times, not horizons.
-    """
-    from matplotlib.patches import Patch
-
-    steps = [round(t / step_seconds) - 1 for t in times]
-    steps = [s for s in steps if 0 <= s < len(truth)]
-    cols = max(len(inputs), len(steps))
-    if one_step:  # frame times from the first frame
-        input_titles = [f"t={i * step_seconds:.1f} s" for i in range(len(inputs))]
-    else:  # frames before the last input
-        input_titles = [f"t={i - len(inputs) + 1}" for i in range(len(inputs))]
-    rows = [("inputs", [eogm_to_rgb(m) for m in inputs], input_titles)]
-    if one_step:  # frame times; each prediction made from the true frames before its frame
-        labels = [f"t={(s + len(inputs)) * step_seconds:.1f} s" for s in steps]
-        pred_labels = [f"{label}\n1 step ahead" for label in labels]
-    else:  # horizons after the last input
-        labels = pred_labels = [f"+{(s + 1) * step_seconds:.1f} s" for s in steps]
-    rows.append(("ground truth", [eogm_to_rgb(truth[s]) for s in steps], labels))
-    for name, pred in predictions.items():
-        rows.append((name, [eogm_to_rgb(pred[s]) for s in steps], pred_labels))
-    names = [wrap_label(name, ROW_LABEL_WIDTH) for name, _, _ in rows]
-    longest = max(len(line) for name in names for line in name.splitlines())
-    # the row names are written across, left of the rows: the figure grows by the longest line
-    size = (1.9 * cols + _text_inches(longest, 9) + 0.4, 1.9 * len(rows) + 1.1 + 0.4 * one_step)
-    fig, axes = plt.subplots(len(rows), cols, figsize=size, squeeze=False, layout="constrained")
-    for i, (_, images, titles) in enumerate(rows):
-        for j in range(cols):
-            ax = axes[i, j]
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if j < len(images):
-                ax.imshow(images[j], origin="lower", interpolation="nearest")
-                ax.set_title(titles[j], fontsize=8)
-            else:
-                ax.axis("off")
-        axes[i, 0].set_ylabel(names[i], fontsize=9, rotation=0, ha="right", va="center")
-    # the key in one row when it fits the figure's width, else one entry a line
-    key_width = sum(_text_inches(len(text), 8) + 0.6 for _, text in COLOUR_KEY)
-    fig.legend(
-        handles=[Patch(facecolor=c, edgecolor="0.3", label=text) for c, text in COLOUR_KEY],
-        loc="outside lower center",
-        ncol=len(COLOUR_KEY) if key_width <= size[0] else 1,
-        fontsize=8,
-        frameon=False,
-        title="colour = mix of the three masses",
-        title_fontsize=8,
-    )
-    if one_step:
-        title = "one-step predictions (stage 1): each frame from the true frames before it"
-        chars = int(size[0] / _text_inches(1, 9)) - 2
-        fig.suptitle("\n".join(textwrap.wrap(title, chars)), fontsize=9)
-    if path is not None:
-        fig.savefig(path, dpi=130)
-    return fig
 
 
 GIF_MIN_TILE_PX = 112  # narrowest tile of the GIF, so that names wrap into readable lines
@@ -546,7 +444,7 @@ def build_report(
             )
     if data_root is None and not networks:
         raise ConfigError("a report of baselines only needs --data-root (the dataset they scored)")
-    root = data_root or OmegaConf.load(Path(networks[0]["run_dir"]) / "config.yaml").data.root
+    root = data_root or OmegaConf.load(Path(networks[0]["run_dir"]) / rundir.CONFIG).data.root
     ds = ShardDataset(root, split="test")
     written = {"table": str(out / "table1.md"), "figure4": str(out / "figure4.png"), "figure3": []}
     if networks:

@@ -34,11 +34,11 @@ from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from lightning.pytorch.loggers.logger import rank_zero_experiment
 from omegaconf import DictConfig, OmegaConf
 
+from dpocc import rundir
 from dpocc.errors import ConfigError
 
 __all__ = [
     "CHANGEABLE_ON_RESUME",
-    "RUN_FILES",
     "AtomicCheckpointIO",
     "FollowMovedRun",
     "ResumableCSVLogger",
@@ -53,7 +53,6 @@ __all__ = [
 ]
 
 # What a run writes into its directory; a directory holding any of them holds a run.
-RUN_FILES = ("config.yaml", "overrides.yaml", "checkpoints", "tb", "csv", "metrics.json")
 # Settings a resume may change: how long to train and how this machine runs it. Everything else
 # comes from the run's config.yaml.
 CHANGEABLE_ON_RESUME = (
@@ -296,12 +295,12 @@ def resume_checkpoint(resume: str | Path) -> Path:
     if path.suffix == ".ckpt":
         if not path.is_file():
             raise ConfigError(f"resume={resume}: no such checkpoint file")
-        if path.parent.name != "checkpoints":
+        if path.parent.name != rundir.CHECKPOINTS:
             raise ConfigError(
                 f"resume={resume}: a checkpoint to resume must be in a run's checkpoints/ folder"
             )
         return path
-    ckpt_dir = path / "checkpoints"
+    ckpt_dir = path / rundir.CHECKPOINTS
     found = [p for p in ckpt_dir.glob("*.ckpt") if p.name.startswith(("last", "interrupted"))]
     if not found:
         raise ConfigError(
@@ -361,7 +360,7 @@ def resume_config(
     """
     resume = requested.resume
     run = run_dir_of(resume)
-    saved_path = run / "config.yaml"
+    saved_path = run / rundir.CONFIG
     if not saved_path.is_file():
         raise ConfigError(
             f"resume={resume}: {run} has no config.yaml (not a dpocc run, or one that never "

@@ -34,6 +34,7 @@ import matplotlib.pyplot as plt
 from matplotlib.ticker import NullFormatter, ScalarFormatter
 from omegaconf import OmegaConf
 
+from dpocc import rundir
 from dpocc.errors import ConfigError
 from dpocc.labels import STAGE_NAMES, describe_run, varying_keys
 
@@ -65,15 +66,15 @@ def find_jobs(sweep_dir: str | Path) -> tuple[list[tuple[Path, Path]], list[Path
         raise ConfigError(f"--sweep {sweep}: not a directory")
     finished, unfinished = [], []
     for job in sorted((p for p in sweep.iterdir() if p.is_dir()), key=_job_number):
-        if (job / "metrics.json").is_file():
+        if (job / rundir.METRICS).is_file():
             finished.append((job, job))
             continue
-        stages = [job / s for s in STAGE_ORDER if (job / s / "metrics.json").is_file()]
-        others = sorted(p.parent for p in job.glob("*/metrics.json") if p.parent not in stages)
+        stages = [job / s for s in STAGE_ORDER if (job / s / rundir.METRICS).is_file()]
+        others = sorted(p.parent for p in job.glob(f"*/{rundir.METRICS}") if p.parent not in stages)
         runs = stages + others
         if runs:
             finished.append((job, runs[-1]))
-        elif (job / "config.yaml").is_file() or any(job.glob("*/config.yaml")):
+        elif (job / rundir.CONFIG).is_file() or any(job.glob(f"*/{rundir.CONFIG}")):
             unfinished.append(job)
     if not finished:
         raise ConfigError(
@@ -86,7 +87,7 @@ def find_jobs(sweep_dir: str | Path) -> tuple[list[tuple[Path, Path]], list[Path
 def _test_results(run: Path, summary: dict[str, Any]) -> dict[str, Any] | None:
     if summary.get("test"):
         return summary["test"]
-    evaluated = run / "eval" / "test_metrics.json"
+    evaluated = rundir.eval_metrics(run, "test")
     return json.loads(evaluated.read_text()) if evaluated.is_file() else None
 
 
@@ -101,7 +102,7 @@ def _baselines(runs: Sequence[Path], out: Path, names: Sequence[str]) -> list[di
     ``data.val_limit`` and ``extrap_start``); [] for runs of stage 1 (no recursion)."""
     from dpocc.evaluate import evaluate_baseline
 
-    configs = [OmegaConf.load(r / "config.yaml") for r in runs]
+    configs = [OmegaConf.load(r / rundir.CONFIG) for r in runs]
     roots = {str(c.data.root) for c in configs}
     extraps = {c.stage.extrap_start for c in configs}
     limits = {c.data.get("val_limit") for c in configs}
@@ -155,7 +156,7 @@ def sweep_report(
     """Write ``sweep.md``, ``sweep.csv`` and ``sweep.png`` for a multirun directory (module
     docstring); return the rows (``job``, ``overrides``, ``summary``, ``test``) and paths."""
     from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
-    from dpocc.report import DISPLAY_NAMES
+    from dpocc.viz import DISPLAY_NAMES
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -164,7 +165,7 @@ def sweep_report(
         print(f"left out (no finished run): {job}")
     rows = []
     for job, run in finished:
-        summary = json.loads((run / "metrics.json").read_text())
+        summary = json.loads((run / rundir.METRICS).read_text())
         name = DISPLAY_NAMES.get(summary.get("model"), summary.get("model", "?"))
         rows.append(
             {
@@ -231,7 +232,7 @@ def _plot(
     rows: list[dict[str, Any]], keys: list[str], base_rows: list[dict[str, Any]], path: Path
 ) -> None:
     from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
-    from dpocc.report import BASELINE_STYLE
+    from dpocc.viz import BASELINE_STYLE
 
     if len(keys) == 1:
         labels = [r["description"].overrides.get(keys[0], "") for r in rows]

@@ -42,16 +42,17 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from dpocc.cli import CONF_MODULE, CONF_PATH
+from dpocc import rundir
 from dpocc.cluster import ddp_refusal, launcher_config
+from dpocc.conf import CONF_MODULE, CONF_PATH
 from dpocc.data import OccupancyDataModule
 from dpocc.errors import ConfigError, one_line_errors
-from dpocc.forecaster import METRIC_NAMES, OccupancyForecaster
+from dpocc.forecaster import OccupancyForecaster
 from dpocc.guards import FiniteWeightsGuard
 from dpocc.labels import override_values
+from dpocc.metrics import METRIC_NAMES
 from dpocc.quiet import quiet_lightning
 from dpocc.resume import (
-    RUN_FILES,
     AtomicCheckpointIO,
     FollowMovedRun,
     ResumableCSVLogger,
@@ -377,8 +378,8 @@ def _write_config(cfg: DictConfig, run_dir: Path, overrides: list[str] | None) -
     saved = {k: _portable(v, str(run_dir)) for k, v in saved.items() if k != "run_dir"}
     saved = {"run_dir": str(run_dir), **saved, "resume": None}
     if overrides is not None:
-        _write_atomic(run_dir / "overrides.yaml", OmegaConf.to_yaml(OmegaConf.create(overrides)))
-    _write_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(saved)))
+        _write_atomic(run_dir / rundir.OVERRIDES, OmegaConf.to_yaml(OmegaConf.create(overrides)))
+    _write_atomic(run_dir / rundir.CONFIG, OmegaConf.to_yaml(OmegaConf.create(saved)))
 
 
 def _finite(value: Any) -> Any:
@@ -419,7 +420,7 @@ def _hydra_dir_besides(run_dir: Path) -> StartGuard | None:
 
 
 def _refuse_existing_run(run_dir: Path) -> None:
-    found = [name for name in RUN_FILES if (run_dir / name).exists()]
+    found = [name for name in rundir.RUN_FILES if (run_dir / name).exists()]
     if found:
         raise ConfigError(
             f"run_dir={run_dir} already holds a run ({', '.join(found)}): resume it with "
@@ -525,8 +526,8 @@ def train(
     }
     summary = _finite(summary)
     if trainer.is_global_zero:
-        _write_atomic(run_dir / "metrics.json", json.dumps(summary, indent=2, allow_nan=False))
-        (run_dir / "checkpoints" / "interrupted.ckpt").unlink(missing_ok=True)  # superseded
+        _write_atomic(run_dir / rundir.METRICS, json.dumps(summary, indent=2, allow_nan=False))
+        (run_dir / rundir.CHECKPOINTS / rundir.INTERRUPTED).unlink(missing_ok=True)  # superseded
     return summary
 
 
@@ -576,10 +577,10 @@ def train_stages(cfg: DictConfig, overrides: list[str] | None = None) -> dict[st
         stage_overrides = [*base, f"stage={name}", f"run_dir={_quoted(str(run))}", "stages=null"]
         if init_from:
             stage_overrides.append(f"init_from={_quoted(str(init_from))}")
-        if (run / "metrics.json").is_file():
+        if (run / rundir.METRICS).is_file():
             print(f"{run}: stage {name} finished already (metrics.json)", flush=True)
-            summary = json.loads((run / "metrics.json").read_text())
-        elif (run / "config.yaml").is_file():
+            summary = json.loads((run / rundir.METRICS).read_text())
+        elif (run / rundir.CONFIG).is_file():
             print(f"{run}: resuming stage {name}", flush=True)
             resumed = [f"resume={_quoted(str(run))}"]
             summary = train(compose("train", resumed), overrides=resumed, in_job=True)
@@ -592,7 +593,7 @@ def train_stages(cfg: DictConfig, overrides: list[str] | None = None) -> dict[st
 
 
 def _refuse_finished(run_dir: Path, cfg: DictConfig) -> None:
-    metrics = run_dir / "metrics.json"
+    metrics = run_dir / rundir.METRICS
     if not metrics.is_file():
         return
     epochs = json.loads(metrics.read_text()).get("epochs", 0)

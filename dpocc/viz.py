@@ -4,6 +4,9 @@
 - :func:`ogm_to_rgb`: an occupancy probability p(O) as the same colours: p = 1 red, p = 0.5
   green (no information), p = 0 blue, blended linearly in between.
 - :func:`plot_sequence`: a strip of frames with the dynamic mask outlined.
+- :func:`figure3`: the paper's Figure 3, a strip of one window (inputs, ground truth and each
+  prediction at chosen horizons) with a key to the colours; drawn by :mod:`dpocc.report` and,
+  for a validation window during training, by :mod:`dpocc.forecaster`.
 
 Grids are drawn with the row index (y, left) upwards and the column index (x, forward) to the
 right, so the ego vehicle drives to the right as in the paper's figures.
@@ -17,13 +20,46 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["eogm_to_rgb", "main", "ogm_to_rgb", "plot_sequence"]
+__all__ = [
+    "BASELINE_STYLE",
+    "COLOUR_KEY",
+    "DISPLAY_NAMES",
+    "FIGURE3_TIMES",
+    "eogm_to_rgb",
+    "figure3",
+    "main",
+    "ogm_to_rgb",
+    "plot_sequence",
+    "text_inches",
+]
+
+# The networks' names in tables and figures, by class name.
+DISPLAY_NAMES = {
+    "DoubleProng": "Double-prong",
+    "MIM": "MIM",
+    "PredRNNpp": "PredRNN++",
+    "PredNet": "PredNet",
+}
+BASELINE_STYLE = {  # dashed and grey, so that the networks stand out in Figure 4
+    "persistence": {"color": "0.25", "marker": "s"},
+    "ego_persistence": {"color": "0.5", "marker": "^"},
+    "vacuous": {"color": "0.7", "marker": "x"},
+}
+FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (paper, Figure 3)
+ROW_LABEL_WIDTH = 18  # characters per line of a Figure 3 row label (written across)
+# What the colours of Figure 3 mean (dpocc.viz.eogm_to_rgb): RGB = (m(O), m(Θ), m(F)).
+COLOUR_KEY = (
+    ((1.0, 0.0, 0.0), "occupied, m(O)"),
+    ((0.0, 1.0, 0.0), "unknown (occluded or unseen), m(Θ)"),
+    ((0.0, 0.0, 1.0), "free, m(F)"),
+)
 
 
 def _numpy(x: Any) -> np.ndarray:
@@ -164,6 +200,92 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig.savefig(args.out, dpi=args.dpi)
     print(f"wrote {args.out}")
     return 0
+
+
+def text_inches(chars: int, fontsize: float) -> float:
+    """About the width of ``chars`` characters of DejaVu Sans at ``fontsize`` points."""
+    return chars * 0.62 * fontsize / 72
+
+
+def figure3(
+    inputs: Any,
+    truth: Any,
+    predictions: dict[str, Any],
+    path: Path | None = None,
+    step_seconds: float = 0.1,
+    times: Sequence[float] = FIGURE3_TIMES,
+    one_step: bool = False,
+) -> Any:
+    """Qualitative strip of one window, with a key to the colours under it.
+
+    Args:
+        inputs: input masses ``(T_in, 2, H, W)``.
+        truth: true masses of the predicted frames ``(T_out, 2, H, W)``.
+        predictions: label -> predicted masses ``(T_out, 2, H, W)``; the labels are the row
+            names, wrapped to lines of :data:`ROW_LABEL_WIDTH` characters (the figure grows to
+            fit them).
+        times: prediction times to show, seconds after the last input.
+        one_step: the predictions are one-step (teacher forcing, stage 1): each frame from the
+            true frames before it, so columns are frame times, not horizons.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    from dpocc.labels import wrap_label
+
+    steps = [round(t / step_seconds) - 1 for t in times]
+    steps = [s for s in steps if 0 <= s < len(truth)]
+    cols = max(len(inputs), len(steps))
+    if one_step:  # frame times from the first frame
+        input_titles = [f"t={i * step_seconds:.1f} s" for i in range(len(inputs))]
+    else:  # frames before the last input
+        input_titles = [f"t={i - len(inputs) + 1}" for i in range(len(inputs))]
+    rows = [("inputs", [eogm_to_rgb(m) for m in inputs], input_titles)]
+    if one_step:  # frame times; each prediction made from the true frames before its frame
+        labels = [f"t={(s + len(inputs)) * step_seconds:.1f} s" for s in steps]
+        pred_labels = [f"{label}\n1 step ahead" for label in labels]
+    else:  # horizons after the last input
+        labels = pred_labels = [f"+{(s + 1) * step_seconds:.1f} s" for s in steps]
+    rows.append(("ground truth", [eogm_to_rgb(truth[s]) for s in steps], labels))
+    for name, pred in predictions.items():
+        rows.append((name, [eogm_to_rgb(pred[s]) for s in steps], pred_labels))
+    names = [wrap_label(name, ROW_LABEL_WIDTH) for name, _, _ in rows]
+    longest = max(len(line) for name in names for line in name.splitlines())
+    # the row names are written across, left of the rows: the figure grows by the longest line
+    size = (1.9 * cols + text_inches(longest, 9) + 0.4, 1.9 * len(rows) + 1.1 + 0.4 * one_step)
+    fig, axes = plt.subplots(len(rows), cols, figsize=size, squeeze=False, layout="constrained")
+    for i, (_, images, titles) in enumerate(rows):
+        for j in range(cols):
+            ax = axes[i, j]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j < len(images):
+                ax.imshow(images[j], origin="lower", interpolation="nearest")
+                ax.set_title(titles[j], fontsize=8)
+            else:
+                ax.axis("off")
+        axes[i, 0].set_ylabel(names[i], fontsize=9, rotation=0, ha="right", va="center")
+    # the key in one row when it fits the figure's width, else one entry a line
+    key_width = sum(text_inches(len(text), 8) + 0.6 for _, text in COLOUR_KEY)
+    fig.legend(
+        handles=[Patch(facecolor=c, edgecolor="0.3", label=text) for c, text in COLOUR_KEY],
+        loc="outside lower center",
+        ncol=len(COLOUR_KEY) if key_width <= size[0] else 1,
+        fontsize=8,
+        frameon=False,
+        title="colour = mix of the three masses",
+        title_fontsize=8,
+    )
+    if one_step:
+        title = "one-step predictions (stage 1): each frame from the true frames before it"
+        chars = int(size[0] / text_inches(1, 9)) - 2
+        fig.suptitle("\n".join(textwrap.wrap(title, chars)), fontsize=9)
+    if path is not None:
+        fig.savefig(path, dpi=130)
+    return fig
 
 
 if __name__ == "__main__":

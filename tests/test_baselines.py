@@ -18,7 +18,7 @@ from dpocc.baselines import (
     vacuous,
 )
 from dpocc.eogm.grid import GridSpec
-from dpocc.forecaster import metric_results, metric_set, score_batch
+from dpocc.metrics import metric_results, metric_set, score_batch
 
 
 def numbered_masses(h: int, w: int) -> np.ndarray:

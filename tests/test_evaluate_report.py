@@ -15,7 +15,8 @@ from test_train import SMALL, compose_train
 from dpocc import evidential
 from dpocc.evaluate import evaluate_baseline, evaluate_run
 from dpocc.evaluate import main as evaluate_main
-from dpocc.forecaster import METRIC_NAMES, OccupancyForecaster
+from dpocc.forecaster import OccupancyForecaster
+from dpocc.metrics import METRIC_NAMES
 from dpocc.pipeline import Pipeline
 from dpocc.report import PAPER_TABLE, build_report, figure4, load_results, table1
 from dpocc.report import main as report_main

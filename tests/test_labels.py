@@ -18,8 +18,9 @@ from test_train import compose_train
 
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.labels import RunDescription, describe_run, run_labels, wrap_label
-from dpocc.report import COLOUR_KEY, figure3, figure4, load_results, table1
+from dpocc.report import figure4, load_results, table1
 from dpocc.shards import ShardDataset
+from dpocc.viz import COLOUR_KEY, figure3
 
 matplotlib.use("Agg")
 REPO = Path(__file__).resolve().parents[1]
