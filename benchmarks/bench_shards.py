@@ -27,12 +27,12 @@ from omegaconf import OmegaConf
 from dpocc.guards import nonfinite_tensors
 from dpocc.shards import (
     ShardDataset,
-    _file_crc32,
     build_manifest,
     check_values,
     write_manifest,
     write_segment,
 )
+from dpocc.shards.format import _file_crc32
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "model"
 

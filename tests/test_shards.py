@@ -342,13 +342,8 @@ def test_temporaries_of_another_machine_are_kept_until_stale(tmp_path):
     import os
     import time
 
-    from dpocc.shards import (
-        _TMP_RE,
-        FOREIGN_STALE_S,
-        _host_tag,
-        _temporary_name,
-        remove_stale_temporaries,
-    )
+    from dpocc.shards import FOREIGN_STALE_S, remove_stale_temporaries
+    from dpocc.shards.writer import _TMP_RE, _host_tag, _temporary_name
 
     seg = tmp_path / "segments"
     seg.mkdir()
@@ -372,7 +367,7 @@ def test_temporaries_of_another_machine_are_kept_until_stale(tmp_path):
 def _rewrite_shard(root, segment, key, array):
     """Replace a shard file by ``array`` and record its size and checksum in the manifest, as a
     faulty writer would: the checksum is valid, only the values are bad."""
-    from dpocc.shards import _write_npy
+    from dpocc.shards.writer import _write_npy
 
     m = json.loads((root / MANIFEST_NAME).read_text())
     rec = m["segments"][segment]
@@ -482,3 +477,47 @@ def test_verify_command_lists_the_broken_shards(tmp_path):
     assert missing.stderr.strip() == (
         f"dpocc.shards verify: error: {tmp_path / 'nope'}: no such dataset directory"
     )
+
+
+def test_the_writer_and_the_manifest_do_not_import_torch():
+    """Only ``dpocc.shards.dataset`` imports torch: writing shards and reading or checking a
+    manifest do without it, and ``ShardDataset`` is imported from the package on first use."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import dpocc.shards.manifest, dpocc.shards.writer, dpocc.shards.splits\n"
+        "import dpocc.shards.verify\n"
+        "from dpocc.shards import build_manifest, load_manifest, write_segment\n"
+        "print('torch' in sys.modules)\n"
+        "from dpocc.shards import ShardDataset\n"
+        "print('torch' in sys.modules, ShardDataset.__module__)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    ).stdout.split("\n")
+    assert out[:2] == ["False", "True dpocc.shards.dataset"]
+
+
+def test_the_shards_modules_import_one_way():
+    """format <- writer, splits <- manifest <- verify, dataset: no module of the package imports
+    one after it in this order (or the package itself)."""
+    import ast
+    from pathlib import Path
+
+    import dpocc.shards
+
+    order = ["format", "writer", "splits", "manifest", "verify", "dataset"]
+    package = Path(dpocc.shards.__file__).parent
+    assert sorted(p.stem for p in package.glob("*.py")) == sorted([*order, "__init__", "__main__"])
+    for k, name in enumerate(order):
+        tree = ast.parse((package / f"{name}.py").read_text())
+        imported = {
+            node.module
+            for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("dpocc.shards")
+        }
+        allowed = {f"dpocc.shards.{m}" for m in order[:k]}
+        assert imported <= allowed, (name, imported - allowed)
+    assert set(dpocc.shards.__all__) <= set(dir(dpocc.shards))

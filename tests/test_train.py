@@ -185,7 +185,7 @@ def _with_nan_masses(src: Path, dst: Path, frame: int) -> list[Path]:
     valid checksums."""
     import shutil
 
-    from dpocc.shards import _write_npy
+    from dpocc.shards.writer import _write_npy
 
     shutil.copytree(src, dst)
     man = json.loads((dst / "manifest.json").read_text())
