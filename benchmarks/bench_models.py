@@ -13,7 +13,7 @@ torch.bfloat16)``).
 Reference cases, built with the same weights:
 
 * ``double_prong_4gate``, ``prednet_4gate``: the same networks written with four separate gate
-  convolutions in NCHW (``dpocc.models.reference``), run in fp32 only;
+  convolutions in NCHW (``tests/reference.py``), run in fp32 only;
 * ``double_prong_nchw``: the fused double prong with ``channels_last=False``, fp32 only, to
   separate what the fused convolution and the layout each bring.
 
@@ -47,6 +47,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))  # tests/reference.py: the four-gate reference networks
 MODELS = (
     "double_prong",
     "double_prong_4gate",
@@ -73,9 +74,9 @@ def build(name: str, size: int, checkpoint: str):
     """The model of case ``name`` from its Hydra config, at grid ``size``."""
     import hydra.utils
     from omegaconf import OmegaConf
+    from reference import SeparateGatePredNet, separate_gate_double_prong
 
     from dpocc.models.prednet import PredNet
-    from dpocc.models.reference import SeparateGatePredNet, separate_gate_double_prong
 
     cfg = OmegaConf.load(ROOT / "conf" / "model" / f"{CONFIG[name]}.yaml")
     if "height" in cfg:
@@ -166,8 +167,7 @@ def run_compare(args: argparse.Namespace) -> dict:
     import statistics
 
     import torch
-
-    from dpocc.models.reference import separate_gate_double_prong
+    from reference import separate_gate_double_prong
 
     set_threads(args.threads)
     torch.manual_seed(0)

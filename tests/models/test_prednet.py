@@ -6,9 +6,9 @@ import math
 
 import pytest
 import torch
+from reference import GATES, SeparateGatePredNet
 
 from dpocc.models import PredNet, hard_sigmoid
-from dpocc.models.reference import GATES, SeparateGatePredNet
 
 
 def test_hard_sigmoid_is_keras_not_torch():

@@ -5,6 +5,10 @@ layer computes it: one convolution per gate (``i``, ``f``, ``g``, ``o``), defaul
 no attention to dtypes under autocast. It exists to check that the fused gate convolution is the
 same function (``from_fused`` copies the weights) and to measure what the fusion gains; the
 models meant for use are in :mod:`dpocc.models`.
+
+Test code, not part of the dpocc package: the tests import it as ``reference`` (pytest puts
+``tests/`` on the path, ``pythonpath`` in pyproject.toml), and ``benchmarks/bench_models.py``
+puts ``tests/`` on ``sys.path`` to import it the same way.
 """
 
 from __future__ import annotations
