@@ -140,7 +140,6 @@ class RayCaster:
         self.entry_bin = b_idx[keep]
         self.entry_cell = (row * g.width + col)[keep]
         self.entry_r_in = r_in[keep]
-        self.entry_r_out = r_out[keep]
         counts = np.bincount(self.entry_bin, minlength=self.n_bins)
         if np.any(counts == 0):
             raise RuntimeError("ray traversal left an azimuth bin without cells")

@@ -110,9 +110,3 @@ class ShardDataset(Dataset):
             "segment": name,
             "start": start,
         }
-
-    @property
-    def frame_count(self) -> int:
-        """Total frames of the split's segments."""
-        names = self.manifest["splits"][self.split]["segments"]
-        return int(sum(self.segments[n]["frames"] for n in names))

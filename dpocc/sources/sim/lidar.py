@@ -108,8 +108,6 @@ class LidarModel:
         self.col_offset_s = (
             ((np.arange(w) + 0.5) / w - 0.5) * FRAME_PERIOD_S if c.rolling_shutter else np.zeros(w)
         )
-        # vehicle-frame azimuth of each column's rays
-        self.col_az_vehicle = ((w - np.arange(w) - 0.5) / w * 2.0 - 1.0) * np.pi
 
     # ---------------------------------------------------------------- helpers
     def column_of(self, psi: np.ndarray, dyaw: np.ndarray | None = None) -> np.ndarray:

@@ -47,7 +47,6 @@ SHOULDER = 0.3
 CURB_LANE = 1.3  # walking lane next to the curb, m from the curb
 INNER_LANE = 2.4  # walking lane by the buildings
 FURNITURE = 0.45  # poles and trees, m from the curb
-STANDING = 0.35  # standing pedestrians, m from the building line
 STOP_BACK = 1.0  # stop line before the crosswalk
 EXIT_PAST = 0.5  # exit line after the far crosswalk
 VEH_DISC_R = 1.26  # disc chain covering a 5.6 x 2.1 m design vehicle (5 discs 1.4 m apart)
@@ -613,31 +612,6 @@ class City:
             z = Square(self.streets[1][i], self.streets[0][j], qx, qy)
             self._zones[key] = z
         return z
-
-    def zones(self) -> dict:
-        return self._zones
-
-    def in_any_square_or_crossing(self, x: float, y: float, pad: float) -> bool:
-        """True within ``pad`` of an intersection box extended by its sidewalks."""
-        for axis, coord in ((1, x), (0, y)):
-            st = self.streets[axis]
-            pos = self.positions(axis)
-            k = bisect.bisect_left(pos, coord)
-            for idx in (k - 1, k):
-                if 0 <= idx < len(st):
-                    s = st[idx]
-                    if abs(coord - s.pos) < s.hw + s.sw + pad:
-                        # within this street's band; intersection when also in a cross band
-                        other = y if axis == 1 else x
-                        cst = self.streets[1 - axis]
-                        cpos = self.positions(1 - axis)
-                        m = bisect.bisect_left(cpos, other)
-                        for jdx in (m - 1, m):
-                            if 0 <= jdx < len(cst):
-                                c = cst[jdx]
-                                if abs(other - c.pos) < c.hw + c.sw + pad:
-                                    return True
-        return False
 
 
 def _draw_street(rng, cfg: SceneConfig, axis: int, index: int, pos: float) -> Street:
