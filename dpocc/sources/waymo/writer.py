@@ -55,8 +55,6 @@ from dpocc.sources.waymo.schema import (
 
 __all__ = ["export_simulated", "points_in_box_counts", "pose_to_euler", "write_segment_v2"]
 
-_KEYS = [KEY_SEGMENT, KEY_TIMESTAMP, KEY_LASER, KEY_OBJECT]
-
 
 def pose_to_euler(transform: np.ndarray) -> np.ndarray:
     """``(6,)`` roll, pitch, yaw (rad), x, y, z (m) of a ``(4, 4)`` pose with
