@@ -1,4 +1,4 @@
-# eOGM windows written by `python -m dpocc.generate` (dpocc/shards.py format).
+# eOGM windows written by `python -m dpocc.generate` (dpocc/shards/ format).
 _target_: dpocc.data.OccupancyDataModule
 root: data/sim
 batch_size: 16          # the released code's (docs/decisions.md, "Optimizer and schedule")
