@@ -51,7 +51,16 @@ def worker(model: str, threads: str, steps: int, size: int, batch: int, hidden: 
     from dpocc.threads import ThreadTuner
 
     torch.manual_seed(0)
-    module = OccupancyForecaster(build_net(model, size, hidden), sequence_length=20, lr=1e-3)
+    module = OccupancyForecaster(
+        build_net(model, size, hidden),
+        sequence_length=20,
+        extrap_start=None,
+        alpha=10.0,
+        masked_weight=0.0,
+        train_fusion_normalized=False,
+        eval_fusion_normalized=True,
+        optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-3},
+    )
     opt = module.configure_optimizers()
     gen = torch.Generator().manual_seed(0)
     occ = (torch.rand(batch, 20, size, size, generator=gen) < 0.1).float() * 0.95

@@ -107,7 +107,15 @@ def main() -> None:
         if key in net_cfg:
             net_cfg[key] = args.size
     extrap = None if args.extrap_start < 0 else args.extrap_start
-    module = OccupancyForecaster(net_cfg, sequence_length=args.seq, extrap_start=extrap)
+    module = OccupancyForecaster(
+        net_cfg,
+        sequence_length=args.seq,
+        extrap_start=extrap,
+        alpha=10.0,  # the paper's loss (dpocc/conf/loss/paper.yaml)
+        masked_weight=0.0,
+        train_fusion_normalized=False,
+        eval_fusion_normalized=True,
+    )
     params = sum(p.numel() for p in module.net.parameters())
     with tempfile.TemporaryDirectory() as tmp:
         write_dataset(Path(tmp), args.size, segments=4, frames=args.seq * 3, seq=args.seq)

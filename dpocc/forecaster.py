@@ -33,6 +33,12 @@ from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch
 __all__ = ["OccupancyForecaster"]
 
 
+def _container(config: Mapping[str, Any] | DictConfig | None) -> dict[str, Any] | None:
+    if isinstance(config, DictConfig):
+        return OmegaConf.to_container(config, resolve=True)
+    return None if config is None else dict(config)
+
+
 def _without_normalize(net: Mapping[str, Any]) -> dict[str, Any]:
     """A network config without the double prong's former ``normalize`` key (checkpoints made
     before it was removed hold ``normalize: false``: what the network always does now). A true
@@ -50,6 +56,10 @@ def _without_normalize(net: Mapping[str, Any]) -> dict[str, Any]:
 class OccupancyForecaster(L.LightningModule):
     """Train and evaluate any :class:`dpocc.models.Forecaster` network.
 
+    Built from the ``module`` config group (``dpocc/conf/module/forecaster.yaml``), where every
+    argument's value comes from its one home (``stage``, ``loss``, ``model``); so the arguments
+    that have a home there have no default here.
+
     Args:
         net: the network's config (a mapping with ``_target_``, instantiated here so a checkpoint
             alone rebuilds the module) or an ``nn.Module``.
@@ -57,10 +67,13 @@ class OccupancyForecaster(L.LightningModule):
         extrap_start: first frame predicted recursively (5 in stage 2), or None for teacher forcing.
         alpha: weight of the full-eOGM loss term (10 in the paper).
         masked_weight: optional masked-loss weight for networks without a dynamic output.
-        lr: Adam learning rate (1e-4 stage 1, 1e-5 stage 2 in the authors' code).
-        weight_decay: Adam weight decay.
         train_fusion_normalized: normalize the double prong's fusion in training (paper: False).
         eval_fusion_normalized: normalize it for validation and test (paper: True).
+        optimizer: a partial optimizer config (``_target_``, ``_partial_: true``, its arguments
+            but the parameters), e.g. Adam with the stage's learning rate; None: a module for
+            evaluation only.
+        scheduler: None, or a partial learning-rate scheduler config (called with the
+            optimizer), stepped every epoch; one that needs a metric watches ``val/mse``.
         figure_every_n_epochs: log a predicted-vs-true figure of a fixed validation window every N
             epochs (0: never).
     """
@@ -68,17 +81,20 @@ class OccupancyForecaster(L.LightningModule):
     def __init__(
         self,
         net: Mapping[str, Any] | DictConfig | nn.Module,
-        sequence_length: int = 20,
-        extrap_start: int | None = None,
-        alpha: float = 10.0,
-        masked_weight: float = 0.0,
-        lr: float = 1e-4,
-        weight_decay: float = 0.0,
-        train_fusion_normalized: bool = False,
-        eval_fusion_normalized: bool = True,
-        figure_every_n_epochs: int = 5,
+        *,
+        sequence_length: int,
+        extrap_start: int | None,
+        alpha: float,
+        masked_weight: float,
+        train_fusion_normalized: bool,
+        eval_fusion_normalized: bool,
+        optimizer: Mapping[str, Any] | DictConfig | None = None,
+        scheduler: Mapping[str, Any] | DictConfig | None = None,
+        figure_every_n_epochs: int = 0,
     ) -> None:
         super().__init__()
+        optimizer = _container(optimizer)
+        scheduler = _container(scheduler)
         if isinstance(net, nn.Module):
             self.save_hyperparameters(ignore=["net"])
             self.net = net
@@ -104,8 +120,8 @@ class OccupancyForecaster(L.LightningModule):
         self.horizon = self.sequence_length - self.first_target
         self.alpha = float(alpha)
         self.masked_weight = float(masked_weight)
-        self.lr = float(lr)
-        self.weight_decay = float(weight_decay)
+        self.optimizer_config = optimizer
+        self.scheduler_config = scheduler
         self.train_fusion_normalized = bool(train_fusion_normalized)
         self.eval_fusion_normalized = bool(eval_fusion_normalized)
         self.figure_every_n_epochs = int(figure_every_n_epochs)
@@ -310,8 +326,22 @@ class OccupancyForecaster(L.LightningModule):
         )
 
     # ---------------------------------------------------------------- optimizer
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+    @property
+    def lr(self) -> float | None:
+        """The optimizer config's learning rate (None without one)."""
+        return (self.optimizer_config or {}).get("lr")
+
+    def configure_optimizers(self) -> Any:
+        if self.optimizer_config is None:
+            raise ValueError("OccupancyForecaster: no optimizer config; this module only evaluates")
+        opt = instantiate(self.optimizer_config)(self.parameters())
+        if self.scheduler_config is None:
+            return opt
+        scheduler = instantiate(self.scheduler_config)(opt)
+        return {
+            "optimizer": opt,
+            "lr_scheduler": {"scheduler": scheduler, "interval": "epoch", "monitor": "val/mse"},
+        }
 
     def on_fit_start(self) -> None:
         if self.trainer.ckpt_path:  # a resumed run: its first part logged them at step 0

@@ -288,17 +288,12 @@ def build(
     """
     validate_config(cfg)
     datamodule: OccupancyDataModule = hydra.utils.instantiate(cfg.data)
-    module = OccupancyForecaster(
-        net=OmegaConf.to_container(cfg.model, resolve=True),
-        sequence_length=cfg.stage.sequence_length,
-        extrap_start=cfg.stage.extrap_start,
-        alpha=cfg.loss.alpha,
-        masked_weight=cfg.loss.masked_weight,
-        lr=cfg.stage.lr,
-        train_fusion_normalized=cfg.loss.train_fusion_normalized,
-        eval_fusion_normalized=cfg.loss.eval_fusion_normalized,
-        figure_every_n_epochs=cfg.figure_every_n_epochs,
-    )
+    if "module" not in cfg:
+        raise ConfigError(
+            "the config has no module (the LightningModule's config group): a run made by an "
+            "older dpocc; resume it with that version, or start it again"
+        )
+    module: OccupancyForecaster = hydra.utils.instantiate(cfg.module, _recursive_=False)
     module.run_hparams = {"stage": str(cfg.stage.name)}
     module.run_hparams.update(
         {k: _hparam_value(v) for k, v in override_values(overrides or []).items()}

@@ -17,7 +17,8 @@ from dpocc.pipeline import main as pipeline_main
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "dpocc" / "conf"
-TRAIN_GROUPS = ["data", "model", "size", "stage", "loss", "trainer", "logger", "callbacks"]
+TRAIN_GROUPS = ["data", "model", "size", "module", "stage", "loss", "trainer", "logger"]
+TRAIN_GROUPS += ["callbacks"]
 TRAIN_GROUPS += ["experiment", "debug"]
 GENERATE_GROUPS = ["source", "grid", "eogm"]
 

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import hydra
 import matplotlib
 import pytest
 import torch
@@ -16,7 +17,6 @@ from matplotlib.colors import to_rgb
 from omegaconf import OmegaConf
 from test_train import compose_train
 
-from dpocc.forecaster import OccupancyForecaster
 from dpocc.labels import RunDescription, describe_run, run_labels, wrap_label
 from dpocc.report import figure4, load_results, table1
 from dpocc.shards import ShardDataset
@@ -192,11 +192,7 @@ def test_figure4_legend_stands_clear_of_every_curve(tmp_path):
 @pytest.mark.parametrize(("stage", "one_step"), [("one_step", True), ("recursive", False)])
 def test_stage1_figure_labels_one_step_predictions(toy_dataset, tmp_path, stage, one_step):
     cfg = compose_train(["model=prednet", "size=tiny", f"stage={stage}", "stage.sequence_length=8"])
-    module = OccupancyForecaster(
-        OmegaConf.to_container(cfg.model),
-        sequence_length=8,
-        extrap_start=None if one_step else 5,
-    ).eval()
+    module = hydra.utils.instantiate(cfg.module, _recursive_=False).eval()
     item = ShardDataset(toy_dataset, "val")[0]
     batch = {"masses": item["masses"][None], "mask": item["mask"][None]}
     with torch.no_grad():
@@ -233,7 +229,7 @@ def test_a_cross_model_sweep_at_tiny_width(toy_dataset, tmp_path):
     counts = {}
     for model in ("double_prong", "prednet"):
         cfg = compose_train([f"model={model}", "size=tiny"])
-        net = OccupancyForecaster(OmegaConf.to_container(cfg.model)).net
+        net = hydra.utils.instantiate(cfg.model)
         counts[model] = sum(p.numel() for p in net.parameters())
     summaries = [json.loads((j / "metrics.json").read_text()) for j in jobs]
     assert [s["parameters"] for s in summaries] == [counts["double_prong"], counts["prednet"]]

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import hydra
 import lightning as L
 import numpy as np
 import pytest
@@ -18,7 +19,6 @@ from omegaconf import OmegaConf
 from toydata import make_toy_dataset
 
 from dpocc.errors import NonFiniteWeightsError
-from dpocc.forecaster import OccupancyForecaster
 from dpocc.shards import ShardDataset, ShardError
 from dpocc.train import ConfigError, build, train, validate_config
 
@@ -76,9 +76,7 @@ def _overfit(toy_dataset, tmp_path, model, extrap_start):
     zero, so in 24 steps the loss falls by 2.5-9 % (measured), not more."""
     cfg = _cfg(tmp_path, toy_dataset, model)
     torch.manual_seed(0)
-    module = OccupancyForecaster(
-        OmegaConf.to_container(cfg.model), sequence_length=8, extrap_start=extrap_start
-    )
+    module = hydra.utils.instantiate(cfg.module, _recursive_=False, extrap_start=extrap_start)
     batch = _fixed_batch(toy_dataset)
     opt = torch.optim.Adam(module.parameters(), lr=1e-2)
     losses = []

@@ -1,5 +1,5 @@
 # Training entry point: python -m dpocc.train [group=option ...] [key=value ...]
-# Groups: data, model, size, stage, loss, trainer, logger, callbacks, experiment, debug.
+# Groups: data, model, size, module, stage, loss, trainer, logger, callbacks, experiment, debug.
 defaults:
   - _self_
   - data: shards
@@ -8,6 +8,7 @@ defaults:
   # tiny; the widths of each network at each size are dpocc/conf/model_size/<size>/<model>.yaml.
   - size: paper
   - model_size@model: ${size}/${model}
+  - module: forecaster   # the LightningModule: optimizer and scheduler (module.optimizer.*)
   - stage: one_step
   - loss: paper
   - trainer: cpu

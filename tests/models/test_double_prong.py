@@ -144,10 +144,18 @@ def test_a_network_config_with_the_former_normalize_key_loads_or_is_refused():
         "static_stack_sizes": [2, 4, 8],
         "dynamic_stack_sizes": [2, 4],
     }
-    old = OccupancyForecaster({**config, "normalize": False}, sequence_length=4)
+    args = {
+        "sequence_length": 4,
+        "extrap_start": None,
+        "alpha": 10.0,
+        "masked_weight": 0.0,
+        "train_fusion_normalized": False,
+        "eval_fusion_normalized": True,
+    }
+    old = OccupancyForecaster({**config, "normalize": False}, **args)
     assert "normalize" not in old.hparams["net"]  # what checkpoints made before it hold
     with pytest.raises(ValueError, match=r"loss\.train_fusion_normalized=true"):
-        OccupancyForecaster({**config, "normalize": True}, sequence_length=4)
+        OccupancyForecaster({**config, "normalize": True}, **args)
 
 
 @pytest.mark.parametrize("normalized", [False, True])
@@ -157,7 +165,13 @@ def test_the_module_trains_on_the_fusion_the_loss_setting_names(small_model, inp
 
     net = small_model("double_prong")
     module = OccupancyForecaster(
-        net, sequence_length=4, extrap_start=2, train_fusion_normalized=normalized
+        net,
+        sequence_length=4,
+        extrap_start=2,
+        alpha=10.0,
+        masked_weight=0.0,
+        train_fusion_normalized=normalized,
+        eval_fusion_normalized=True,
     )
     masses, mask = inputs(t=4)
     with torch.no_grad():
