@@ -12,11 +12,10 @@ from __future__ import annotations
 import numpy as np
 
 from dpocc import evidential
+from dpocc.eogm.config import INTERPOLATIONS
 from dpocc.eogm.grid import GridSpec
 
 __all__ = ["INTERPOLATIONS", "TemporalFilter", "relative_pose_2d", "warp_masses"]
-
-INTERPOLATIONS = ("bilinear", "nearest")
 
 _SNAP = 1e-6
 """Sample coordinates within this many cells of an integer are snapped to it, so whole-cell

@@ -28,45 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dpocc.eogm.config import GroundConfig
 from dpocc.eogm.grid import GridSpec
 
 __all__ = ["GroundConfig", "GroundResult", "GroundSegmenter"]
-
-
-@dataclass(frozen=True)
-class GroundConfig:
-    """Settings of :class:`GroundSegmenter`.
-
-    Attributes:
-        cell: cell edge, metres (1/3 m [code]).
-        flatness: the threshold ``s``, metres (0.12 m [code]): a ground cell's points span
-            less than this.
-        max_step: a ground cell's max z lies within this of its reference height, metres;
-            None (default) uses ``flatness``, the released code's single ``s``. Raise it to let
-            the growth climb kerbs higher than ``s`` (docs/decisions.md, "Kerb step";
-            docs/eogm.md).
-        seed_z: reference ground height (vehicle frame, metres) of the sensor's cell.
-    """
-
-    cell: float = 1.0 / 3.0
-    flatness: float = 0.12
-    max_step: float | None = None
-    seed_z: float = 0.0
-
-    @property
-    def step(self) -> float:
-        """The height-difference threshold in use, metres."""
-        return float(self.flatness if self.max_step is None else self.max_step)
-
-    def __post_init__(self) -> None:
-        for name in ("cell", "flatness", "max_step"):
-            value = getattr(self, name)
-            if name == "max_step" and value is None:
-                continue
-            if not isinstance(value, int | float) or not value > 0 or not math.isfinite(value):
-                raise ValueError(f"eogm.ground.{name} must be a positive number, got {value!r}")
-        if not isinstance(self.seed_z, int | float) or not math.isfinite(self.seed_z):
-            raise ValueError(f"eogm.ground.seed_z must be a finite number, got {self.seed_z!r}")
 
 
 @dataclass

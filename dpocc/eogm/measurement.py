@@ -26,49 +26,14 @@ vectorized over rays, bins and cells.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from dpocc.eogm.config import MeasurementConfig
 from dpocc.eogm.grid import GridSpec
 
 __all__ = ["MeasurementConfig", "RayCaster", "measurement_masses"]
-
-
-@dataclass(frozen=True)
-class MeasurementConfig:
-    """Measurement masses and ray settings.
-
-    The defaults and their sources: docs/decisions.md, "Measurement masses" (the masses),
-    "Ego footprint" (``ego_mass``) and "Free space" (the rays).
-
-    Attributes:
-        occupied_mass: m(O) of an occupied cell (0.95 [code]).
-        free_mass: m(F) of a free cell (0.95 [code]).
-        ego_mass: m(O) of the ego footprint cells (1.0 [code]).
-        azimuth_bins: number of azimuth bins; None uses the range image's column count (or
-            2048 for frames given as points).
-        miss_range: 2-D length (metres) of a beam without a return; None: to the grid border.
-    """
-
-    occupied_mass: float = 0.95
-    free_mass: float = 0.95
-    ego_mass: float = 1.0
-    azimuth_bins: int | None = None
-    miss_range: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("occupied_mass", "free_mass", "ego_mass"):
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"eogm.measurement.{name} must lie in [0, 1], got {v!r}")
-        b = self.azimuth_bins
-        if b is not None and (not isinstance(b, int) or isinstance(b, bool) or b < 8):
-            raise ValueError(f"eogm.measurement.azimuth_bins must be an integer >= 8, got {b!r}")
-        r = self.miss_range
-        if r is not None and (not isinstance(r, int | float) or not r > 0):
-            raise ValueError(f"eogm.measurement.miss_range must be positive or null, got {r!r}")
 
 
 class RayCaster:

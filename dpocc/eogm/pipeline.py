@@ -20,20 +20,19 @@ footprint through the filter, which does; docs/decisions.md, "Ego footprint").
 
 from __future__ import annotations
 
-import math
 import time
-from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from dpocc.eogm.fusion import INTERPOLATIONS, TemporalFilter
-from dpocc.eogm.grid import EGO_FOOTPRINT, GridSpec, ego_footprint_mask
-from dpocc.eogm.ground import GroundConfig, GroundSegmenter
-from dpocc.eogm.measurement import MeasurementConfig, RayCaster, measurement_masses
+from dpocc.eogm.config import EogmConfig
+from dpocc.eogm.fusion import TemporalFilter
+from dpocc.eogm.grid import GridSpec, ego_footprint_mask
+from dpocc.eogm.ground import GroundSegmenter
+from dpocc.eogm.measurement import RayCaster, measurement_masses
 from dpocc.eogm.moving import (
-    DEFAULT_THRESHOLDS,
     box_cells,
     moving_boxes,
     parse_thresholds,
@@ -53,96 +52,6 @@ __all__ = [
 
 _POINTS_BINS = 2048
 """Azimuth bins for frames given as points (no range image to take the column count from)."""
-
-
-@dataclass(frozen=True)
-class EogmConfig:
-    """Settings of the per-frame pipeline (``dpocc/conf/eogm/*.yaml``).
-
-    The source of each default is in docs/decisions.md, under the heading quoted with it.
-
-    Attributes:
-        max_height: points at or above this z (metres, vehicle frame) are dropped (3.0 m,
-            "Height filter").
-        moving_thresholds: per-type centre displacement per frame (metres) above which an object
-            is moving; keys vehicle, pedestrian, cyclist, unknown, sign; None: never
-            ("Moving objects").
-        box_enlarge: metres added to a moving box's length and width (0.4 m,
-            "Dynamic points and mask").
-        ego_footprint: ``(x_min, x_max, y_min, y_max)`` metres ("Ego footprint").
-        ground: :class:`GroundConfig`.
-        measurement: :class:`MeasurementConfig`.
-        alpha: discount of the previous posterior (0.9, "Information aging").
-        interpolation: resampling of the previous posterior, ``bilinear`` or ``nearest``.
-    """
-
-    max_height: float = 3.0
-    moving_thresholds: Mapping[str, float | None] = field(
-        default_factory=lambda: dict(DEFAULT_THRESHOLDS)
-    )
-    box_enlarge: float = 0.4
-    ego_footprint: tuple[float, float, float, float] = EGO_FOOTPRINT
-    ground: GroundConfig = field(default_factory=GroundConfig)
-    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
-    alpha: float = 0.9
-    interpolation: str = "bilinear"
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.max_height, int | float) or not math.isfinite(self.max_height):
-            raise ValueError(f"eogm.max_height must be a finite number, got {self.max_height!r}")
-        if not isinstance(self.box_enlarge, int | float) or not self.box_enlarge >= 0:
-            raise ValueError(f"eogm.box_enlarge must be >= 0 metres, got {self.box_enlarge!r}")
-        fp = tuple(float(v) for v in self.ego_footprint)
-        if len(fp) != 4 or not (fp[0] < fp[1] and fp[2] < fp[3]):
-            raise ValueError(
-                f"eogm.ego_footprint must be [x_min, x_max, y_min, y_max], got "
-                f"{list(self.ego_footprint)}"
-            )
-        object.__setattr__(self, "ego_footprint", fp)
-        thresholds = dict(DEFAULT_THRESHOLDS)
-        thresholds.update({str(k).lower(): v for k, v in dict(self.moving_thresholds).items()})
-        parse_thresholds(thresholds)  # validates
-        object.__setattr__(self, "moving_thresholds", thresholds)
-        if not isinstance(self.alpha, int | float) or not 0.0 <= self.alpha <= 1.0:
-            raise ValueError(f"eogm.alpha must lie in [0, 1], got {self.alpha!r}")
-        if self.interpolation not in INTERPOLATIONS:
-            raise ValueError(
-                f"eogm.interpolation must be one of {INTERPOLATIONS}, got {self.interpolation!r}"
-            )
-
-    @classmethod
-    def from_config(cls, cfg: Mapping[str, Any] | None) -> EogmConfig:
-        """Build from a plain mapping (e.g. the ``eogm`` node of the Hydra config).
-
-        Raises:
-            ValueError: on an unknown key (named, with its section) or a bad value.
-        """
-        cfg = dict(cfg or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(cfg) - known)
-        if unknown:
-            raise ValueError(f"eogm: unknown key(s) {unknown}; expected some of {sorted(known)}")
-        sub = {"ground": GroundConfig, "measurement": MeasurementConfig}
-        for name, kind in sub.items():
-            if name in cfg and not isinstance(cfg[name], kind):
-                node = dict(cfg[name] or {})
-                allowed = {f.name for f in fields(kind)}
-                bad = sorted(set(node) - allowed)
-                if bad:
-                    raise ValueError(
-                        f"eogm.{name}: unknown key(s) {bad}; expected some of {sorted(allowed)}"
-                    )
-                cfg[name] = kind(**node)
-        if "ego_footprint" in cfg:
-            cfg["ego_footprint"] = tuple(cfg["ego_footprint"])
-        return cls(**cfg)
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict (used in the manifest and the config hash)."""
-        d = asdict(self)
-        d["ego_footprint"] = list(self.ego_footprint)
-        d["moving_thresholds"] = dict(sorted(self.moving_thresholds.items()))
-        return d
 
 
 @dataclass
