@@ -12,6 +12,7 @@ from dpocc.sources.sim.config import (
     LidarConfig,
     PedestrianConfig,
     SceneConfig,
+    SimConfig,
     VehicleConfig,
 )
 from dpocc.sources.sim.lidar import LidarModel, Scan
@@ -32,6 +33,7 @@ __all__ = [
     "Primitives",
     "Scan",
     "SceneConfig",
+    "SimConfig",
     "SimSegment",
     "SimSource",
     "VehicleConfig",

@@ -1,5 +1,10 @@
 """Configuration of the synthetic driving world: scene, agents and LiDAR.
 
+:class:`SimConfig` and its sections are the one home of every setting of the simulator, with its
+default and its documentation: Hydra reads them as the structured config of ``source=sim``
+(``dpocc/conf/source/sim.yaml``, registered by :func:`dpocc.schema.register`), so a key that is
+not a field (``source.lidr.columns=1``) is refused with its name.
+
 Every nested section may be given as a dataclass, a plain mapping or an OmegaConf ``DictConfig``
 (what ``hydra.utils.instantiate`` passes); :func:`coerce` turns any of them into the dataclass
 and rejects unknown keys and out-of-range values with an error naming the field and the value.
@@ -22,6 +27,7 @@ __all__ = [
     "LidarConfig",
     "PedestrianConfig",
     "SceneConfig",
+    "SimConfig",
     "VehicleConfig",
     "coerce",
 ]
@@ -87,7 +93,8 @@ class SceneConfig:
         lane_width_m: lane width of a street.
         parking_prob: probability that a street has a parking lane on both sides.
         parking_width_m: width of a parking lane.
-        parking_occupancy: fraction of parking slots holding a parked car (per street).
+        parking_occupancy: fraction of parking slots holding a parked (labelled) car (per
+            street).
         sidewalk_width_m: sidewalk width (>= 3.6: two walking lanes, a furniture strip and a
             standing strip must fit).
         curb_height_m: height of sidewalks and lots above the carriageway.
@@ -100,7 +107,8 @@ class SceneConfig:
         green_s: green time of the straight-through phases.
         turn_green_s: green time of the turning phases.
         clearance_s: all-red time after each phase.
-        decoration_radius_m: static scenery is built within this distance of the ego's path.
+        decoration_radius_m: static scenery is built within this distance of the ego's path
+            (the LiDAR sees 75 m).
     """
 
     block_length_m: tuple[float, float] = (60.0, 130.0)
@@ -178,7 +186,8 @@ class VehicleConfig:
     """Cars, vans, trucks and buses (lane following with the intelligent driver model).
 
     Attributes:
-        speed_factor: desired speed as a fraction of the street's speed limit (per vehicle).
+        speed_factor: desired speed as a fraction of the street's speed limit (per vehicle;
+            the limits are 8.5 to 16.5 m/s).
         max_speed: hard upper bound on speed.
         max_accel: largest acceleration.
         comfortable_decel: deceleration used to plan stops.
@@ -247,7 +256,13 @@ class PedestrianConfig:
 
 @dataclass
 class CyclistConfig:
-    """Cyclists riding in the rightmost lane like slow vehicles (straight on or turning right)."""
+    """Cyclists riding in the rightmost lane like slow vehicles (straight on or turning right).
+
+    Attributes:
+        speed: desired riding speed.
+        max_speed / max_accel / comfortable_decel / max_decel / max_yaw_rate /
+        max_lateral_accel / time_headway_s / min_gap: as for vehicles.
+    """
 
     speed: tuple[float, float] = (3.5, 7.0)
     max_speed: float = 9.0
@@ -341,6 +356,10 @@ class AgentsConfig:
             i.e. never inside the LiDAR's range.
         spawn_min_radius_m: see ``active_radius_m``.
         warmup_s: traffic runs this long before the first frame so queues can form.
+        vehicle: :class:`VehicleConfig`, cars, vans, trucks and buses.
+        pedestrian: :class:`PedestrianConfig`.
+        cyclist: :class:`CyclistConfig`.
+        ego: :class:`EgoConfig`, the ego vehicle.
     """
 
     vehicle_density_per_km: tuple[float, float] = (10.0, 35.0)
@@ -373,13 +392,15 @@ class AgentsConfig:
 
 @dataclass
 class LidarConfig:
-    """A spinning 64-beam LiDAR like the Waymo TOP (docs/decisions.md, "Simulator").
+    """A spinning 64-beam LiDAR like the Waymo TOP: its beams and mounting (docs/decisions.md,
+    "TOP LiDAR calibration" and "Simulator").
 
     Attributes:
-        beams: number of beams (range-image rows).
-        columns: range-image columns per spin (Waymo TOP: 2650).
+        beams: number of beams (range-image rows; Waymo TOP: 64).
+        columns: range-image columns per spin (the Waymo TOP range image's width: 2650).
         inclination_min_deg / inclination_max_deg: lowest and highest beam; the beams are
-            spread uniformly between them (ascending, Waymo order).
+            spread uniformly between them (ascending, Waymo order). -17.6 and +2.4 deg; the
+            real TOP reaches about +2.5.
         mount_xyz: sensor position in the vehicle frame, m (Waymo TOP: 1.43, 0, 2.184).
         mount_yaw_deg: sensor yaw in the vehicle frame (Waymo TOP: about 148).
         max_range_m: returns farther than this are dropped (Waymo TOP: 75 m).
@@ -389,7 +410,8 @@ class LidarConfig:
         rolling_shutter: when true the ego (and each object) moves during the 0.1 s spin and
             every column has its own pose; when false the whole spin uses the frame pose.
         label_range_m: objects farther than this from the vehicle origin are not labelled.
-        label_min_points: objects with fewer LiDAR returns than this are not labelled.
+        label_min_points: objects with fewer LiDAR returns than this are not labelled (1:
+            objects without LiDAR returns are not labelled).
     """
 
     beams: int = 64
@@ -451,6 +473,32 @@ class LidarConfig:
             raise ConfigError(
                 f"{path}.label_min_points must be an integer >= 0, got {self.label_min_points!r}"
             )
+
+
+@dataclass
+class SimConfig:
+    """Settings of :class:`dpocc.sources.sim.SimSource`: the structured config of ``source=sim``.
+
+    ``hydra.utils.instantiate(cfg.source)`` builds the source (docs/simulator.md).
+
+    Attributes:
+        _target_: the class that ``hydra.utils.instantiate`` builds.
+        num_segments: how many segments the source lists.
+        seed: master seed; segment ``i`` is named ``sim-{seed}-{i:04d}``.
+        frames_per_segment: frames per segment: 200 is 20 s at 10 Hz, like a Waymo segment
+            [paper, IV-A].
+        scene: :class:`SceneConfig`, the procedural city.
+        agents: :class:`AgentsConfig`, the traffic.
+        lidar: :class:`LidarConfig`, the sensor.
+    """
+
+    _target_: str = "dpocc.sources.sim.SimSource"
+    num_segments: int = 10
+    seed: int = 0
+    frames_per_segment: int = 200
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    agents: AgentsConfig = field(default_factory=AgentsConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
 
 
 T = TypeVar("T")

@@ -18,7 +18,14 @@ import numpy as np
 
 from dpocc.sources.frame import Boxes, Frame
 from dpocc.sources.sim.agents import DT, EGO_CENTER_OFFSET
-from dpocc.sources.sim.config import AgentsConfig, ConfigError, LidarConfig, SceneConfig, coerce
+from dpocc.sources.sim.config import (
+    AgentsConfig,
+    ConfigError,
+    LidarConfig,
+    SceneConfig,
+    SimConfig,
+    coerce,
+)
 from dpocc.sources.sim.lidar import FRAME_PERIOD_S, LidarModel, pose_matrix
 from dpocc.sources.sim.primitives import (
     PrimitiveBuilder,
@@ -284,9 +291,11 @@ class SimSource:
     Args:
         num_segments: how many segments :meth:`segment_names` lists.
         seed: master seed; segment ``i`` is named ``sim-{seed}-{i:04d}``.
-        frames_per_segment: frames per segment (default 200 = 20 s at 10 Hz).
+        frames_per_segment: frames per segment.
         scene, lidar, agents: :class:`SceneConfig`, :class:`LidarConfig`,
             :class:`AgentsConfig`, or mappings / DictConfigs of their fields.
+
+    The defaults are :class:`SimConfig`'s.
 
     The object is small and picklable; ``frames(name)`` is deterministic in ``(seed, name)``
     and works in a fresh process.
@@ -294,9 +303,9 @@ class SimSource:
 
     def __init__(
         self,
-        num_segments: int = 10,
-        seed: int = 0,
-        frames_per_segment: int = 200,
+        num_segments: int = SimConfig.num_segments,
+        seed: int = SimConfig.seed,
+        frames_per_segment: int = SimConfig.frames_per_segment,
         scene=None,
         lidar=None,
         agents=None,
