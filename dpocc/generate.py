@@ -2,7 +2,7 @@
 
 Examples::
 
-    python -m dpocc.generate                                  # dpocc/conf/generate.yaml defaults
+    python -m dpocc.generate                                  # the defaults (dpocc.schema)
     python -m dpocc.generate source.num_segments=4 grid=small out_dir=data/sim-small workers=2
     python -m dpocc.generate overwrite=true                   # regenerate everything
     python -m dpocc.generate source.num_segments=100 shard=0/4   # job 0 of 4 (also 1/4, 2/4, 3/4)
@@ -35,6 +35,7 @@ dataset before any work. A config or data error prints one line on stderr (exit 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -50,6 +51,7 @@ from typing import Any
 
 from dpocc.eogm import EogmConfig, GridSpec, process_segment
 from dpocc.errors import ConfigError, one_line_errors
+from dpocc.schema import DatasetConfig
 from dpocc.shards import (
     FORMAT_VERSION,
     MANIFEST_NAME,
@@ -79,13 +81,8 @@ __all__ = [
     "shard_segments",
 ]
 
-DEFAULT_DATASET: dict[str, Any] = {
-    "sequence_length": 20,
-    "split": {"seed": 0, "fractions": {"train": 0.7, "val": 0.1, "test": 0.2}},
-    "train": {"stride": 1, "min_run": None},
-    "val": {"stride": 1},
-    "test": {"stride": None},
-}
+DEFAULT_DATASET: dict[str, Any] = dataclasses.asdict(DatasetConfig())
+"""The dataset settings a call of :func:`generate_dataset` leaves out (:class:`DatasetConfig`)."""
 
 
 def _segment_job(
@@ -539,14 +536,15 @@ def print_shard_summary(summary: Mapping[str, Any], command: str, file: Any = No
 
 
 def generate(cfg: Any) -> dict[str, Any]:
-    """Run a generation from a composed config (``dpocc/conf/generate.yaml``)."""
+    """Run a generation from a composed config (``dpocc/conf/generate.yaml``: every field of
+    :class:`dpocc.schema.GenerateConfig`)."""
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    container = OmegaConf.to_container(cfg, resolve=True)
     for key in ("source", "grid", "eogm", "out_dir"):
-        if container.get(key) is None:
+        if key not in cfg or OmegaConf.is_missing(cfg, key) or cfg[key] is None:
             raise ConfigError(f"generate: the config has no {key!r} (see dpocc/conf/generate.yaml)")
+    container = OmegaConf.to_container(cfg, resolve=True)
     try:
         grid = GridSpec.from_config(container["grid"])
         eogm = EogmConfig.from_config(container["eogm"])
@@ -558,26 +556,19 @@ def generate(cfg: Any) -> dict[str, Any]:
         container["out_dir"],
         grid=grid,
         eogm=eogm,
-        dataset=container.get("dataset"),
+        dataset=container["dataset"],
         source_settings=container["source"],
-        workers=int(container.get("workers", 0)),
-        overwrite=bool(container.get("overwrite", False)),
-        progress=bool(container.get("progress", True)),
-        shard=container.get("shard"),
-        merge=_flag(container, "merge"),
+        workers=container["workers"],
+        overwrite=container["overwrite"],
+        progress=container["progress"],
+        shard=container["shard"],
+        merge=container["merge"],
     )
     if summary["shard"] is not None:
         print_shard_summary(summary, merge_command())
     else:
         print_summary(summary)
     return summary
-
-
-def _flag(container: Mapping[str, Any], key: str) -> bool:
-    value = container.get(key, False)
-    if not isinstance(value, bool):
-        raise ConfigError(f"{key} must be true or false, got {value!r}")
-    return value
 
 
 def main() -> None:

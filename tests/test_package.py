@@ -74,6 +74,7 @@ def test_the_wheel_holds_every_config(wheel):
     assert [c for c in configs if c not in names] == []
     assert "dpocc/conf/__init__.py" in names  # Hydra reads pkg://dpocc.conf only with it
     assert any(n.startswith("hydra_plugins/dpocc_optuna_sweeper/") for n in names)
+    assert "hydra_plugins/dpocc_schemas/__init__.py" in names  # the structured configs
 
 
 def test_dpocc_comes_from_the_installed_wheel(site, tmp_path):

@@ -180,16 +180,17 @@ def test_config_errors_name_the_field():
 
 
 def test_hydra_config_instantiates():
+    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
-    from omegaconf import OmegaConf
 
-    cfg = OmegaConf.load(ROOT / "dpocc" / "conf" / "source" / "sim.yaml")
+    with initialize_config_dir(str(ROOT / "dpocc" / "conf"), version_base="1.3"):
+        cfg = compose("generate", overrides=["source=sim"]).source
     src = instantiate(cfg)
     assert isinstance(src, SimSource)
     assert src.lidar.columns == 2650 and src.frames_per_segment == 200
     assert src.agents.vehicle.max_decel == 6.0
-    # the YAML lists every setting: it matches the dataclass defaults exactly
+    # source=sim is SimConfig: the same settings as the Python defaults
     default = SimSource()
-    for part in ("scene", "lidar", "agents"):
+    for part in ("num_segments", "seed", "frames_per_segment", "scene", "lidar", "agents"):
         assert getattr(src, part) == getattr(default, part), part
     pickle.loads(pickle.dumps(src))
