@@ -36,9 +36,13 @@ TYPED = {
 }
 
 
-def _env() -> dict[str, str]:
+def _python(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    """``python *args`` in ``cwd`` (not the checkout), with the checkout on the path."""
     path = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
-    return {**os.environ, "PYTHONPATH": path, "PYTHONWARNINGS": "ignore"}
+    env = {**os.environ, "PYTHONPATH": path, "PYTHONWARNINGS": "ignore"}
+    return subprocess.run(
+        [sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
 
 
 def _compose(*overrides: str):
@@ -102,14 +106,7 @@ def test_a_misspelt_or_mistyped_override_names_the_key(override, message):
 def test_the_command_refuses_a_misspelt_override(tmp_path, override, message):
     """``python -m dpocc.generate`` with a typo in source.*, eogm.* or its own keys: exit 1 with
     the key's name, before anything is written."""
-    res = subprocess.run(
-        [sys.executable, "-m", "dpocc.generate", override, f"out_dir={tmp_path / 'out'}"],
-        cwd=tmp_path,
-        env=_env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    res = _python(tmp_path, "-m", "dpocc.generate", override, f"out_dir={tmp_path / 'out'}")
     assert res.returncode == 1, res.stderr[-2000:]
     assert message in res.stderr
     assert not (tmp_path / "out").exists()
@@ -212,13 +209,6 @@ def test_the_schemas_are_found_without_dpocc_imported_and_load_no_torch(tmp_path
         "print(OmegaConf.get_type(cfg.source).__name__, cfg.source.lidar.columns)\n"
         "print('torch' in sys.modules)\n"
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code],
-        cwd=tmp_path,
-        env=_env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    res = _python(tmp_path, "-c", code)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.split() == ["SimConfig", "1024", "False"]
