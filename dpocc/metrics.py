@@ -538,8 +538,10 @@ class _PerStepMetric(Metric):
     """Accumulates one float64 value per sample and predicted step.
 
     States (all summed across processes): ``total`` (T,), ``total_sq`` (T,), ``count`` (T,)
-    int64. Subclasses implement :meth:`_frame_values` returning ``(B, T)`` float64; NaN values
-    (e.g. an empty mask) are left out of their step's count.
+    int64, and per window (sample) its mean over the steps: ``window_total``,
+    ``window_total_sq``, ``window_count``. Subclasses implement :meth:`_frame_values` returning
+    ``(B, T)`` float64; NaN values (e.g. an empty mask) are left out of their step's count and of
+    their window's mean.
     """
 
     is_differentiable = False
@@ -559,6 +561,10 @@ class _PerStepMetric(Metric):
         self.add_state(
             "count", default=torch.zeros(self.horizon, dtype=torch.int64), dist_reduce_fx="sum"
         )
+        scalar = torch.zeros((), dtype=torch.float64)
+        self.add_state("window_total", default=scalar.clone(), dist_reduce_fx="sum")
+        self.add_state("window_total_sq", default=scalar.clone(), dist_reduce_fx="sum")
+        self.add_state("window_count", default=scalar.clone(), dist_reduce_fx="sum")
 
     def update(
         self, target: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor | None = None
@@ -591,6 +597,12 @@ class _PerStepMetric(Metric):
             self.total += v.sum(dim=0)
             self.total_sq += (v * v).sum(dim=0)
             self.count += ok.sum(dim=0)
+            steps = ok.sum(dim=1)
+            window = v.sum(dim=1) / steps.clamp_min(1)  # each window's mean over its steps
+            has = steps > 0
+            self.window_total += window[has].sum()
+            self.window_total_sq += (window[has] ** 2).sum()
+            self.window_count += has.sum()
 
     def _wrap_compute(self, compute: Callable[[], dict[str, torch.Tensor]]) -> Callable:
         # torchmetrics squeezes one-element results to 0-d; keep per-step entries (T,) even
@@ -613,8 +625,10 @@ class _PerStepMetric(Metric):
             ``per_step`` (T,): mean over samples; ``per_step_se`` (T,): standard error over
             samples, ``std(ddof=1) / sqrt(n)`` (NaN with fewer than 2 samples); ``mean``: mean
             of the per-step means; ``se``: standard error over the per-step means (Table I
-            convention); ``count`` (T,) int64. Steps without samples are NaN and left out of
-            ``mean`` and ``se``.
+            convention); ``count`` (T,) int64; ``window_se``: the standard error over
+            samples of each sample's mean over the steps, the sampling uncertainty of ``mean``
+            (``se`` measures how the metric varies with the horizon and does not shrink with
+            more samples). Steps without samples are NaN and left out of ``mean`` and ``se``.
         """
         n = self.count.to(torch.float64)
         per_step = self.total / n  # NaN where n == 0
@@ -625,7 +639,12 @@ class _PerStepMetric(Metric):
         k = defined.numel()
         mean = defined.mean() if k > 0 else per_step.new_tensor(math.nan)
         se = defined.std(correction=1) / math.sqrt(k) if k > 1 else per_step.new_tensor(math.nan)
+        w = self.window_count
+        w_mean = self.window_total / w
+        w_var = (self.window_total_sq - self.window_total * w_mean) / (w - 1.0)
+        window_se = torch.sqrt(w_var.clamp_min(0.0) / w) if w > 1 else w.new_tensor(math.nan)
         return {
+            "window_se": window_se,
             "per_step": per_step,
             "per_step_se": per_step_se,
             "mean": mean,
@@ -745,8 +764,9 @@ def metric_results(metrics: torch.nn.ModuleDict) -> dict[str, dict[str, Any]]:
     """Compute and reset ``metrics``.
 
     Returns:
-        Per metric name: ``mean`` and ``se`` (float), ``per_step`` and ``per_step_se`` (one
-        float per predicted step), ``count`` (windows per step).
+        Per metric name: ``mean``, ``se`` and ``window_se`` (float; see
+        :meth:`_PerStepMetric.compute`), ``per_step`` and ``per_step_se`` (one float per
+        predicted step), ``count`` (windows per step).
     """
     out: dict[str, dict[str, Any]] = {}
     for name in METRIC_NAMES:
@@ -755,6 +775,7 @@ def metric_results(metrics: torch.nn.ModuleDict) -> dict[str, dict[str, Any]]:
         out[name] = {
             "mean": _to_float(res["mean"]),
             "se": _to_float(res["se"]),
+            "window_se": _to_float(res["window_se"]),
             "per_step": [float(v) for v in res["per_step"].tolist()],
             "per_step_se": [float(v) for v in res["per_step_se"].tolist()],
             "count": [int(c) for c in res["count"].tolist()],

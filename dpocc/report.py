@@ -144,8 +144,21 @@ def _params(n: int) -> str:
     return f"{n / 1e6:.2f}M" if n else "0"
 
 
+# The sampling standard errors (over the test windows) in table1.csv: metric, scale.
+WINDOW_SE_COLUMNS = (("mse", 1e2), ("dynamic_mse", 1e3), ("is", 1.0))
+
+
+def _window_se(result: dict[str, Any], key: str, scale: float) -> float | None:
+    se = result[key].get("window_se")  # results written before it was measured lack it
+    return None if se is None else se * scale
+
+
 def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
-    """Write ``table1.md`` / ``table1.csv``; return the Markdown."""
+    """Write ``table1.md`` / ``table1.csv``; return the Markdown.
+
+    The ``±`` of the Markdown is the paper's: the standard error over the 15 predicted steps,
+    which measures how the metric grows with the horizon. The CSV adds the sampling standard
+    error over the test windows (``*_window_se``), which shrinks with more windows."""
     head = (
         "| model | params | MSE ×1e-2 | dynamic MSE ×1e-3 | IS | paper MSE ×1e-2 | "
         "paper dynamic MSE ×1e-3 | paper IS |\n|---|---|---|---|---|---|---|---|\n"
@@ -171,6 +184,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 r["is"]["mean"],
                 r["is"]["se"],
                 *paper[1:],
+                *(_window_se(r, key, scale) for key, scale in WINDOW_SE_COLUMNS),
             ]
         )
     md = head + "\n".join(rows) + "\n"
@@ -190,6 +204,9 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 "paper_mse_x1e-2",
                 "paper_dynamic_mse_x1e-3",
                 "paper_is",
+                "mse_window_se_x1e-2",
+                "dynamic_mse_window_se_x1e-3",
+                "is_window_se",
             ]
         )
         w.writerows(csv_rows)

@@ -151,6 +151,7 @@ def test_table_and_curves_with_baseline_rows(tmp_path):
     assert [r["model"] for r in rows] == labels
     ego = rows[2]
     assert ego["parameters"] == "0" and ego["paper_mse_x1e-2"] == ""
+    assert ego["mse_window_se_x1e-2"] == ""  # these results lack the sampling error
     assert float(ego["mse_x1e-2"]) == pytest.approx(3.5 * 1.7)
     fig = figure4(results, tmp_path / "figure4.png")
     lines2d = fig.axes[0].get_lines()

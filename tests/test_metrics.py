@@ -525,3 +525,28 @@ def test_metric_update_errors():
             M.OccupancyMSE(horizon=bad)
     with pytest.raises(ValueError, match="free must not exceed occupied"):
         M.ImageSimilarity(3, occupied=0.1, free=0.2)
+
+
+def test_window_se_is_the_sampling_error_of_the_windows_mean_over_steps():
+    """Hand case: three 1-cell windows of three steps, target 0, so each step's MSE is pred**2;
+    the windows' means are 0.14/3, 0.04 and 0.25/3."""
+    from dpocc.metrics import DynamicCellMSE, OccupancyMSE
+
+    pred = torch.tensor([[0.1, 0.2, 0.3], [0.2, 0.2, 0.2], [0.5, 0.0, 0.0]], dtype=torch.float64)
+    pred = pred[:, :, None, None]
+    target = torch.zeros_like(pred)
+    windows = np.array([0.14 / 3, 0.04, 0.25 / 3])
+    expected = windows.std(ddof=1) / np.sqrt(3)
+    metric = OccupancyMSE(3)
+    metric.update(target[:2], pred[:2])  # in two batches: the same sums
+    metric.update(target[2:], pred[2:])
+    res = metric.compute()
+    assert float(res["window_se"]) == pytest.approx(expected, rel=1e-12)
+    assert float(res["mean"]) == pytest.approx(windows.mean(), rel=1e-12)
+    # a step without dynamic cells leaves the window's mean over the other steps
+    mask = torch.ones_like(pred)
+    mask[1, 0] = 0  # window 1, step 0: empty mask, NaN for the per-cell dynamic MSE
+    cells = DynamicCellMSE(3)
+    cells.update(target, pred, mask)
+    means = np.array([0.14 / 3, 0.04, 0.25 / 3])  # window 1 averages its two other steps: 0.04
+    assert float(cells.compute()["window_se"]) == pytest.approx(means.std(ddof=1) / np.sqrt(3))

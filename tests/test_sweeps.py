@@ -223,6 +223,7 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
     assert [r["model"] for r in rows[3:]] == ["persistence", "ego_persistence", "vacuous"]
     own = evaluate_baseline("vacuous", toy_dataset, tmp_path / "own", split="val", extrap_start=5)
     assert float(rows[5]["val_is"]) == pytest.approx(own["is"]["mean"])
+    assert 0 < own["mse"]["window_se"] < own["mse"]["mean"]  # the sampling error, measured
     md = (out / "sweep.md").read_text().splitlines()
     assert md[2] == (
         "| 0 | 1 | Double-prong | stage 2 | 0.21M | 3 | 2.00 ± 0.20 | 40.00 ± 4.00 | 0.06 ± 0.01 "
