@@ -377,7 +377,9 @@ def resume_config(
     changes: dict[str, Any] = {}
     conflicts: list[str] = []
     named = _override_keys(overrides)
-    for key in sorted(set(want) | set(base)):
+    # module.* takes most of its values from other sections (interpolations): a conflict is
+    # named by the section's key first, the one the user typed
+    for key in sorted(set(want) | set(base), key=lambda k: (k.startswith("module."), k)):
         if key in ignored:
             continue
         new, default = want.get(key, _MISSING), base.get(key, _MISSING)

@@ -177,6 +177,7 @@ def test_merge_command_drops_shard_and_overwrite():
     )
 
 
+@pytest.mark.slow  # two generate processes and a merge: ~16 s on a quiet 2-core machine
 def test_multirun_of_shards_then_the_printed_merge_command(tmp_path):
     """``-m shard=0/2,1/2`` (Hydra's basic launcher: the jobs one after the other), then the
     command the jobs print, as printed."""
