@@ -11,41 +11,18 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_generate import SOURCE, run, tree
 
-from dpocc.eogm import EogmConfig, GridSpec
+from dpocc.eogm import EogmConfig
 from dpocc.eogm.toy import ToySource
 from dpocc.errors import ConfigError
-from dpocc.generate import generate_dataset, merge_command, parse_shard, shard_segments
+from dpocc.generate import merge_command, parse_shard, shard_segments
 from dpocc.shards import MANIFEST_NAME, ShardError, load_manifest
 
+# tests/test_generate.py's tiny settings: 3 segments of 12 frames, one per split, each split with
+# windows (train > 0, val 8, test 2).
 REPO = Path(__file__).resolve().parents[1]
-GRID = GridSpec(32, 32)
-# The tiny settings of tests/test_generate.py: 3 segments of 12 frames, one per split, each split
-# with windows (train > 0, val 8, test 2).
-DATASET = {
-    "sequence_length": 5,
-    "split": {"seed": 0, "fractions": {"train": 0.4, "val": 0.3, "test": 0.3}},
-}
-SOURCE = {"num_segments": 3, "frames_per_segment": 12, "beams": 16, "columns": 256}
 NAMES = ToySource(**SOURCE).segment_names()
-
-
-def run(out, **kw):
-    return generate_dataset(
-        ToySource(**SOURCE),
-        out,
-        grid=GRID,
-        eogm=kw.pop("eogm", EogmConfig()),
-        dataset=DATASET,
-        source_settings=SOURCE,
-        **kw,
-    )
-
-
-def tree(root: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
-    }
 
 
 def segments(root: Path) -> list[str]:
