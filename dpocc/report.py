@@ -251,6 +251,18 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
     return fig
 
 
+def _init_run(init: Path, run: Path) -> Path | None:
+    """The run directory of an ``init_from`` checkpoint (``<run>/checkpoints/<file>.ckpt``); a
+    relative path was relative to where training ran: here, or a folder above ``run``."""
+    for base in (Path.cwd(), *run.resolve().parents):
+        parent = (init if init.is_absolute() else base / init).parent.parent
+        if (parent / rundir.CONFIG).is_file():
+            return parent
+        if init.is_absolute():
+            break
+    return None
+
+
 def _stage_runs(run_dir: str | Path) -> list[Path]:
     """The runs that made ``run_dir``: its stage-1 run first (the run its ``init_from``
     checkpoint lies in), then itself."""
@@ -262,8 +274,8 @@ def _stage_runs(run_dir: str | Path) -> list[Path]:
         init = OmegaConf.load(chain[0] / rundir.CONFIG).get("init_from")
         if not init:
             break
-        parent = Path(str(init)).parent.parent  # <run>/checkpoints/<file>.ckpt
-        if not (parent / rundir.CONFIG).is_file():
+        parent = _init_run(Path(str(init)), chain[0])
+        if parent is None:
             break
         chain.insert(0, parent)
     return chain

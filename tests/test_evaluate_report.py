@@ -313,7 +313,9 @@ def test_validation_curves_follow_init_from_to_the_stage_1_run(tmp_path):
 
     one, two = tmp_path / "net" / "one_step", tmp_path / "net" / "recursive"
     _fake_stage_run(one, "one_step", [0.03, 0.02, 0.025], None)
-    _fake_stage_run(two, "recursive", [0.05, 0.04], one / "checkpoints" / "best-epoch001.ckpt")
+    # relative to where training ran (tmp_path, a folder above the runs), not to the cwd
+    init = Path("net/one_step/checkpoints/best-epoch001.ckpt")
+    _fake_stage_run(two, "recursive", [0.05, 0.04], init)
     assert _stage_runs(two) == [one, two]
     curves = validation_curves(one)
     assert curves["mse"]["steps"] == [32, 64, 96]
