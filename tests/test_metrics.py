@@ -396,7 +396,7 @@ def _numpy_stats(values: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def _assert_stats(res: dict[str, torch.Tensor], expected: dict[str, np.ndarray]) -> None:
-    assert set(res) == {"per_step", "per_step_se", "mean", "se", "count"}
+    assert set(res) == {"per_step", "per_step_se", "mean", "se", "count", "window_se"}
     for key, want in expected.items():
         got = res[key].numpy()
         if key == "count":
