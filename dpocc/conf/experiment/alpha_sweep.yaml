@@ -12,6 +12,14 @@ defaults:
   - override /size: demo
 stages: [one_step, recursive]
 test_after_fit: true     # every job's test metrics, for the sweep's table
+# Bound by steps, not by time, so that a job's result does not depend on how busy the machine
+# is: 6 epochs of 32 steps per stage, no time cap, one thread (bit-reproducible on CPU; two
+# sweeps can share the 2 cores).
+stage:
+  max_epochs: 6
+trainer:
+  max_time: null
+threads: 1
 hydra:
   mode: MULTIRUN
   sweeper:
