@@ -218,6 +218,7 @@ def test_missing_evaluation_is_a_clear_error(tmp_path):
         load_results([tmp_path])
 
 
+@pytest.mark.slow  # the report with baselines below covers the default suite
 def test_full_report_from_trained_runs(trained_runs, tmp_path):
     for run in trained_runs.values():
         evaluate_run(run, accelerator="cpu")

@@ -210,6 +210,7 @@ def test_stage1_figure_labels_one_step_predictions(toy_dataset, tmp_path, stage,
     _texts_clear_of_images(fig)
 
 
+@pytest.mark.slow
 def test_a_cross_model_sweep_at_tiny_width(toy_dataset, tmp_path):
     sweep = tmp_path / "sweep"
     args = ["-m", "model=double_prong,prednet", "size=tiny", f"data.root={toy_dataset}"]

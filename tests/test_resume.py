@@ -12,24 +12,21 @@ import csv
 import hashlib
 import json
 import math
-import os
 import re
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 from omegaconf import OmegaConf
 from test_train import FAST, SMALL, _cfg, _net_state, compose_train
+from toydata import run_train_cli
 
 from dpocc.data import EpochSampler, ResumableLoader
 from dpocc.pipeline import Pipeline
 from dpocc.resume import StopOnSignal
 from dpocc.train import ConfigError, TrainingInterrupted, train
 
-REPO = Path(__file__).resolve().parents[1]
 # 3 epochs of 3 steps (6 windows, batches of 2): step 5 is in the middle of the second epoch.
 EPOCHS = ["stage.max_epochs=3", "data.samples_per_epoch=6"]
 TINY = ["model=prednet", *SMALL["prednet"], *FAST, *EPOCHS]
@@ -76,21 +73,6 @@ def _csv_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _cli(args: list[str], cwd: Path, quiet: bool = True) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")])}
-    env.pop("PYTHONWARNINGS", None)
-    if quiet:
-        env["PYTHONWARNINGS"] = "ignore"
-    return subprocess.run(
-        [sys.executable, "-m", "dpocc.train", *args],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-
-
 def _signal_at(step: int, name: str, once: Path) -> list[str]:
     return [
         "+callbacks.signal._target_=signal_at.SignalAt",
@@ -104,7 +86,9 @@ def _signal_at(step: int, name: str, once: Path) -> list[str]:
 def reference(toy_dataset, tmp_path_factory) -> Path:
     """An uninterrupted run of 3 epochs, through the command line (its log is checked too)."""
     run = tmp_path_factory.mktemp("reference") / "run"
-    res = _cli([*TINY, f"data.root={toy_dataset}", f"hydra.run.dir={run}"], run.parent, False)
+    res = run_train_cli(
+        [*TINY, f"data.root={toy_dataset}", f"hydra.run.dir={run}"], run.parent, False
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     (run.parent / "log.txt").write_text(res.stdout + res.stderr)
     return run
@@ -173,7 +157,9 @@ def test_resumed_run_ends_with_the_same_weights(toy_dataset, tmp_path):
     assert any(not torch.equal(a[k], after_one_epoch[k]) for k in a)  # it did train on
 
 
-@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM", "SIGKILL"])
+@pytest.mark.parametrize(
+    "name", ["SIGINT", "SIGTERM", pytest.param("SIGKILL", marks=pytest.mark.slow)]
+)
 def test_signal_mid_epoch_then_resume_equals_an_uninterrupted_run(
     reference, toy_dataset, tmp_path, name
 ):
@@ -197,7 +183,7 @@ def test_signal_mid_epoch_then_resume_equals_an_uninterrupted_run(
             interrupted,
         )
     else:
-        res = _cli([*args, f"hydra.run.dir={run}"], tmp_path)
+        res = run_train_cli([*args, f"hydra.run.dir={run}"], tmp_path)
         assert res.returncode == {"SIGINT": 130, "SIGKILL": -9}[name], res.stderr[-3000:]
     if name == "SIGKILL":
         assert not interrupted.exists()
@@ -212,7 +198,7 @@ def test_signal_mid_epoch_then_resume_equals_an_uninterrupted_run(
     if name == "SIGTERM":
         _resume(run)
     else:
-        res = _cli([f"resume={run}"], tmp_path, quiet=False)
+        res = run_train_cli([f"resume={run}"], tmp_path, quiet=False)
         assert res.returncode == 0, res.stderr[-3000:]
         log = res.stdout + res.stderr
         assert "Restored all states" in log
@@ -403,7 +389,7 @@ def test_a_failed_fresh_start_leaves_no_directory(toy_dataset, tmp_path):
         "+callbacks.crash._target_=signal_at.RaiseAt",
         "+callbacks.crash.step=0",
     ]
-    res = _cli(args, tmp_path)
+    res = run_train_cli(args, tmp_path)
     assert res.returncode != 0 and "RaiseAt: step 0" in res.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 

@@ -163,6 +163,7 @@ def test_an_interrupted_search_resumes_the_same_study(toy_dataset, tmp_path):
     assert best.best.number in (0, 2)
 
 
+@pytest.mark.slow
 def test_a_failing_trial_stops_the_search_and_is_recorded(toy_dataset, tmp_path):
     sweep = tmp_path / "sweep"
     res = _cli(_search_args(toy_dataset, sweep, ["objective=val/loss"]), tmp_path)

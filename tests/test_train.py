@@ -4,9 +4,6 @@ tested in test_resume.py."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import hydra
@@ -16,7 +13,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from toydata import make_toy_dataset
+from toydata import make_toy_dataset, run_train_cli
 
 from dpocc.errors import NonFiniteWeightsError
 from dpocc.shards import ShardDataset, ShardError
@@ -310,27 +307,16 @@ def test_data_directory_without_shards(tmp_path):
         validate_config(_cfg(tmp_path, tmp_path / "missing", "prednet"))
 
 
-def _cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-    return subprocess.run(
-        [sys.executable, "-m", "dpocc.train", *args],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-
-
 def test_unknown_model_lists_the_choices(tmp_path):
-    res = _cli(["model=convlstm9000"], tmp_path)
+    res = run_train_cli(["model=convlstm9000"], tmp_path)
     assert res.returncode != 0
     assert "Could not find 'model/convlstm9000'" in res.stderr
     assert "double_prong" in res.stderr and "predrnnpp" in res.stderr
 
 
+@pytest.mark.slow
 def test_ddp_inside_multirun_is_refused(toy_dataset, tmp_path):
-    res = _cli(
+    res = run_train_cli(
         [
             "-m",
             "trainer=ddp",
@@ -354,7 +340,7 @@ def test_alpha_multirun_gives_one_run_directory_per_value(toy_dataset, tmp_path)
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     sweep = tmp_path / "sweep"
-    res = _cli(
+    res = run_train_cli(
         [
             "-m",
             "loss.alpha=1,100",

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +13,27 @@ from dpocc.shards import build_manifest, write_manifest, write_segment
 
 TOY_GRID = 16
 TOY_SEQUENCE = 8
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_train_cli(
+    args: list[str], cwd: Path, quiet: bool = True, timeout: float = 300
+) -> subprocess.CompletedProcess:
+    """``python -m dpocc.train *args`` in ``cwd``, the checkout and ``tests/`` (test callbacks
+    such as ``signal_at``) on the path; ``quiet`` ignores Python warnings, otherwise the
+    environment's warning filters are dropped so that a test sees every warning."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")])}
+    env.pop("PYTHONWARNINGS", None)
+    if quiet:
+        env["PYTHONWARNINGS"] = "ignore"
+    return subprocess.run(
+        [sys.executable, "-m", "dpocc.train", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def toy_pose(segment: int) -> np.ndarray:

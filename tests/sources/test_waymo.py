@@ -539,6 +539,7 @@ def test_hydra_config_instantiates_the_source(sim_root):
     assert instantiate(listed.source).segment_names() == [NAME]  # ListConfig accepted
 
 
+@pytest.mark.slow
 def test_export_command_writes_simulated_segments(tmp_path, capsys):
     out = tmp_path / "export"
     args = ["--seed", "2", "--segments", "2", "--frames", "3", "--columns", "96", "--beams", "16"]
@@ -624,7 +625,7 @@ def test_worker_processes_read_the_files_too(sim_root, tmp_path):
     from dpocc.generate import generate_dataset
 
     src = WaymoSource(sim_root)
-    kw = {"grid": GridSpec(32, 32), "eogm": EogmConfig(), "dataset": {"sequence_length": 5}}
+    kw = {"grid": GridSpec(32, 32, 1 / 3), "eogm": EogmConfig(), "dataset": {"sequence_length": 5}}
     generate_dataset(src, tmp_path / "inline", **kw)
     generate_dataset(src, tmp_path / "spawned", workers=1, **kw)
     for array in ("masses", "mask"):
