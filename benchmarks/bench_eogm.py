@@ -23,7 +23,9 @@ import statistics  # noqa: E402
 import time  # noqa: E402
 
 import torch  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
 
+from dpocc.conf import CONF_DIR  # noqa: E402
 from dpocc.eogm import EogmPipeline, GridSpec  # noqa: E402
 from dpocc.eogm.toy import ToySource  # noqa: E402
 
@@ -57,7 +59,7 @@ def main() -> None:
     render_s = time.perf_counter() - t0
     shape = frames[0].range_image.shape[:2]
     poses = "per-pixel poses" if frames[0].range_image_pose is not None else "one pose per frame"
-    grid = GridSpec(128, 128)
+    grid = GridSpec.from_config(OmegaConf.load(CONF_DIR / "grid" / "paper.yaml"))  # the paper's
     pipe = EogmPipeline(grid)
     pipe.process_frame(frames[0], frames[1])  # builds the per-sensor caches (timed separately)
     t0 = time.perf_counter()

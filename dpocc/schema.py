@@ -8,7 +8,8 @@ Hydra's ConfigStore, under ``schema/``:
 
 - ``schema/generate``: :class:`GenerateConfig`, the first entry of ``generate.yaml``'s defaults
   list;
-- ``schema/source/sim``: :class:`SimConfig`, the only entry of ``source/sim.yaml``'s.
+- ``schema/source/sim``: :class:`SimConfig`, the only entry of ``source/sim.yaml``'s;
+- ``schema/source/waymo``: :class:`WaymoConfig`, the only entry of ``source/waymo.yaml``'s.
 
 The YAML files keep what is not a default (the groups chosen, Hydra's own settings, a preset's
 departures such as ``eogm/paper.yaml``'s ``ground.max_step``), so no value is written twice
@@ -39,6 +40,7 @@ __all__ = [
     "TestWindows",
     "TrainWindows",
     "ValWindows",
+    "WaymoConfig",
     "register",
     "structured",
 ]
@@ -170,6 +172,33 @@ class GenerateConfig:
     eogm: EogmConfig = field(default_factory=EogmConfig)
 
 
+@dataclass
+class WaymoConfig:
+    """The ``waymo`` source (``source=waymo``): :class:`dpocc.sources.waymo.WaymoSource`'s
+    arguments, whose defaults are these (docs/waymo.md; docs/decisions.md, "Waymo Open
+    Dataset"). Here rather than beside the reader so that composing a config loads no pyarrow.
+
+    Attributes:
+        _target_: the class ``hydra.utils.instantiate(cfg.source)`` builds.
+        root: directory holding ``{split}/{component}/{segment_context_name}.parquet`` for the
+            components lidar, lidar_calibration, lidar_pose, lidar_box, vehicle_pose.
+            Mandatory.
+        split: sub-directory of ``root``: ``training``, ``validation`` or ``testing``. dpocc's
+            own train/val/test split is made by segment (``dataset.split``; docs/decisions.md,
+            "Split by segment").
+        segments: None: every segment of the split (sorted); or a list of segment context
+            names, in order.
+        return_index: 1 = first return (the paper's input is the TOP LiDAR's first return),
+            2 = second return (the same per-pixel pose).
+    """
+
+    _target_: str = "dpocc.sources.waymo.WaymoSource"
+    root: str = MISSING
+    split: str = "training"
+    segments: Any = None  # checked by WaymoSource: a list of names, one-line errors
+    return_index: int = 1
+
+
 def structured(cls: type) -> DictConfig:
     """The structured config of ``cls`` with overrides allowed everywhere: OmegaConf makes the
     node of a frozen dataclass (:class:`EogmConfig` and its sections) read-only, which would
@@ -189,9 +218,11 @@ def structured(cls: type) -> DictConfig:
 
 
 def register() -> None:
-    """Store the schemas in Hydra's ConfigStore (``schema/generate``, ``schema/source/sim``)."""
+    """Store the schemas in Hydra's ConfigStore (``schema/generate``, ``schema/source/sim``,
+    ``schema/source/waymo``)."""
     from hydra.core.config_store import ConfigStore
 
     store = ConfigStore.instance()
     store.store(group="schema", name="generate", node=structured(GenerateConfig))
     store.store(group="schema/source", name="sim", node=structured(SimConfig))
+    store.store(group="schema/source", name="waymo", node=structured(WaymoConfig))

@@ -56,7 +56,7 @@ def test_persistence_repeats_the_last_input():
 
 def test_vacuous_is_all_zeros():
     masses = torch.rand(2, 6, 2, 3, 4)
-    out = vacuous(masses, None, GridSpec(3, 4), 5)
+    out = vacuous(masses, None, GridSpec(3, 4, 1 / 3), 5)
     assert out.shape == (2, 1, 2, 3, 4)
     assert torch.count_nonzero(out) == 0
 
@@ -157,9 +157,9 @@ def test_options_from_manifest():
 def test_bad_arguments_are_refused():
     masses = torch.zeros(1, 4, 2, 3, 3)
     with pytest.raises(ValueError, match="extrap_start"):
-        persistence(masses, None, GridSpec(3, 3), 4)
+        persistence(masses, None, GridSpec(3, 3, 1 / 3), 4)
     with pytest.raises(ValueError, match=r"poses must be \(1, 4, 4, 4\)"):
-        ego_persistence(masses, torch.zeros(1, 3, 4, 4), GridSpec(3, 3), 2)
+        ego_persistence(masses, torch.zeros(1, 3, 4, 4), GridSpec(3, 3, 1 / 3), 2)
 
 
 def test_persistence_scored_by_the_metric_code_equals_a_hand_computation():
@@ -176,7 +176,7 @@ def test_persistence_scored_by_the_metric_code_equals_a_hand_computation():
     masses[1, 3, 0] = 1.0
     mask = torch.zeros(2, 4, 2, 2)
     mask[0, 2, 0, 1] = 1.0  # one dynamic cell, error 1: dynamic MSE 1 / 4
-    pred = persistence(masses, None, GridSpec(2, 2), 2)
+    pred = persistence(masses, None, GridSpec(2, 2, 1 / 3), 2)
     metrics = metric_set(2)
     score_batch(masses[:, 2:], mask[:, 2:], pred, metrics)
     res = metric_results(metrics)

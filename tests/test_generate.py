@@ -19,7 +19,7 @@ from dpocc.generate import generate_dataset
 from dpocc.shards import MANIFEST_NAME, ShardDataset, ShardError, load_manifest
 
 REPO = Path(__file__).resolve().parents[1]
-GRID = GridSpec(32, 32)
+GRID = GridSpec(32, 32, 1 / 3)
 DATASET = {
     "sequence_length": 5,
     "split": {"seed": 0, "fractions": {"train": 0.4, "val": 0.3, "test": 0.3}},
@@ -143,7 +143,7 @@ def test_other_settings_are_refused(dataset, tmp_path):
         match=r"manifest\.json: the dataset was made with other "
         r"settings \(grid\.height: 32 -> 24; grid\.width: 32 -> 24\)",
     ):
-        run(tmp_path, grid=GridSpec(24, 24))
+        run(tmp_path, grid=GridSpec(24, 24, 1 / 3))
     (tmp_path / MANIFEST_NAME).unlink()
     with pytest.raises(
         ShardError,
@@ -151,7 +151,7 @@ def test_other_settings_are_refused(dataset, tmp_path):
         r"\(eogm\.alpha: 0\.9 -> 0\.8\)",
     ):
         run(tmp_path, eogm=EogmConfig(alpha=0.8))
-    summary = run(tmp_path, grid=GridSpec(24, 24), overwrite=True)
+    summary = run(tmp_path, grid=GridSpec(24, 24, 1 / 3), overwrite=True)
     assert summary["generated"] == 3
     assert load_manifest(tmp_path)["grid"]["height"] == 24
 
@@ -376,7 +376,7 @@ SIM = {"num_segments": 1, "frames_per_segment": 12, "lidar": {"columns": 360, "b
 def test_simulator_end_to_end(tmp_path):
     sim = pytest.importorskip("dpocc.sources.sim")
     src = sim.SimSource(**SIM)
-    grid = GridSpec(48, 48)
+    grid = GridSpec(48, 48, 1 / 3)
     summary = generate_dataset(
         src,
         tmp_path,
@@ -436,7 +436,7 @@ def test_simulator_cli_with_workers(tmp_path):
     assert len(man["segments"]) == 3 and sum(man["counts"].values()) > 0
     assert "moving objects" in result.stdout
     for split in ("train", "val", "test"):
-        check_items(ShardDataset(out, split), GridSpec(64, 64))
+        check_items(ShardDataset(out, split), GridSpec(64, 64, 1 / 3))
 
 
 def torch_equal(a, b) -> bool:

@@ -20,9 +20,10 @@ from omegaconf import OmegaConf
 
 from dpocc.eogm.config import EogmConfig
 from dpocc.generate import DEFAULT_DATASET
-from dpocc.schema import DatasetConfig, GenerateConfig, structured
+from dpocc.schema import DatasetConfig, GenerateConfig, WaymoConfig, structured
 from dpocc.sources.sim import SimSource
 from dpocc.sources.sim.config import SimConfig
+from dpocc.sources.waymo import WaymoSource
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "dpocc" / "conf"
@@ -32,6 +33,7 @@ CONF = REPO / "dpocc" / "conf"
 TYPED = {
     "generate.yaml": GenerateConfig,
     "source/sim.yaml": SimConfig,
+    "source/waymo.yaml": WaymoConfig,
     **{f"eogm/{p.name}": EogmConfig for p in sorted((CONF / "eogm").glob("*.yaml"))},
 }
 
@@ -133,7 +135,8 @@ def test_overrides_in_use_still_compose():
     assert cfg.shard == "1/4" and cfg.merge is True and cfg.workers == 2
     assert cfg.eogm.ground.max_step is None and cfg.eogm.moving_thresholds.sign == 0.5
     waymo = _compose("source=waymo", "source.root=/data/wod", "source.split=validation")
-    assert waymo.source.root == "/data/wod"
+    assert waymo.source.root == "/data/wod" and waymo.source.split == "validation"
+    assert OmegaConf.get_type(waymo.source) is WaymoConfig and waymo.source.return_index == 1
 
 
 # ------------------------------------------------------------------------ no value twice
@@ -169,11 +172,17 @@ def test_the_python_defaults_are_the_schemas():
     params = inspect.signature(SimSource).parameters
     for name in ("num_segments", "seed", "frames_per_segment"):
         assert params[name].default == getattr(SimConfig(), name), name
+    params = inspect.signature(WaymoSource).parameters
+    for name in ("split", "segments", "return_index"):
+        assert params[name].default == getattr(WaymoConfig, name), name
 
 
 @pytest.mark.parametrize(
     "cls",
-    sorted(_schema_classes(GenerateConfig) | _schema_classes(SimConfig), key=lambda c: c.__name__),
+    sorted(
+        _schema_classes(GenerateConfig) | _schema_classes(SimConfig) | {WaymoConfig},
+        key=lambda c: c.__name__,
+    ),
     ids=lambda c: c.__name__,
 )
 def test_every_setting_is_documented(cls):

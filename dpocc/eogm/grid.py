@@ -32,11 +32,14 @@ class GridSpec:
         height: number of rows (cells along y).
         width: number of columns (cells along x).
         resolution: cell edge length, metres.
+
+    No defaults: the grids are the ``grid`` config group (``dpocc/conf/grid/*.yaml``; the
+    paper's is ``paper.yaml``), read with :meth:`from_config`.
     """
 
-    height: int = 128
-    width: int = 128
-    resolution: float = 1.0 / 3.0
+    height: int
+    width: int
+    resolution: float
 
     def __post_init__(self) -> None:
         for name in ("height", "width"):
@@ -53,15 +56,18 @@ class GridSpec:
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | None) -> GridSpec:
-        """Build from a mapping with keys ``height``, ``width``, ``resolution`` (all optional).
+        """Build from a mapping with the keys ``height``, ``width`` and ``resolution``.
 
         Raises:
-            ValueError: on an unknown key or a bad value, naming the key.
+            ValueError: on an unknown or missing key or a bad value, naming the key.
         """
         cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {"height", "width", "resolution"})
+        keys = {"height", "width", "resolution"}
+        unknown, missing = sorted(set(cfg) - keys), sorted(keys - set(cfg))
         if unknown:
             raise ValueError(f"grid: unknown key(s) {unknown}; expected height, width, resolution")
+        if missing:
+            raise ValueError(f"grid: missing key(s) {missing}; expected height, width, resolution")
         return cls(**cfg)
 
     def to_dict(self) -> dict[str, Any]:

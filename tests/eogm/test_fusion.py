@@ -20,7 +20,7 @@ def random_masses(rng, shape):
 
 @pytest.mark.parametrize("interpolation", ["bilinear", "nearest"])
 def test_whole_cell_translation_is_an_exact_shift(interpolation):
-    g = GridSpec(20, 24)
+    g = GridSpec(20, 24, 1 / 3)
     rng = np.random.default_rng(0)
     prev = random_masses(rng, g.shape)
     p0 = pose_matrix(50.0, -20.0, 0.7)
@@ -36,7 +36,7 @@ def test_whole_cell_translation_is_an_exact_shift(interpolation):
 
 
 def test_quarter_turn_is_a_rotation_of_the_array():
-    g = GridSpec(16, 16)
+    g = GridSpec(16, 16, 1 / 3)
     prev = random_masses(np.random.default_rng(1), g.shape)
     out = warp_masses(prev, np.eye(4), pose_matrix(0.0, 0.0, math.pi / 2), g)
     # Turning left by 90 degrees: what was ahead (+x) is now on the right (-y).
@@ -61,7 +61,7 @@ def forward_splat(prev, p0, p1, g):
 
 @pytest.mark.parametrize("interpolation", ["bilinear", "nearest"])
 def test_no_holes_under_rotation(interpolation):
-    g = GridSpec(40, 40)
+    g = GridSpec(40, 40, 1 / 3)
     prev = np.stack([np.full(g.shape, 0.6), np.full(g.shape, 0.3)])
     p0 = np.eye(4)
     p1 = pose_matrix(0.4, 0.1, math.radians(30.0))
@@ -84,7 +84,7 @@ def test_no_holes_under_rotation(interpolation):
 
 
 def test_constant_measurement_converges_to_the_steady_state():
-    g = GridSpec(4, 4)
+    g = GridSpec(4, 4, 1 / 3)
     meas = np.zeros((2, 4, 4))
     meas[0, :2] = 0.95  # occupied rows
     meas[1, 2:] = 0.95  # free rows
@@ -101,7 +101,7 @@ def test_constant_measurement_converges_to_the_steady_state():
 
 
 def test_one_step_by_hand():
-    g = GridSpec(2, 2)
+    g = GridSpec(2, 2, 1 / 3)
     filt = TemporalFilter(g, alpha=0.9)
     a = np.zeros((2, 2, 2))
     a[0, 0, 0] = 0.8
@@ -117,7 +117,7 @@ def test_one_step_by_hand():
 
 
 def test_errors():
-    g = GridSpec(4, 4)
+    g = GridSpec(4, 4, 1 / 3)
     with pytest.raises(ValueError, match="alpha"):
         TemporalFilter(g, alpha=1.5)
     with pytest.raises(ValueError, match="interpolation"):

@@ -6,15 +6,19 @@ import math
 
 import numpy as np
 import pytest
+from omegaconf import OmegaConf
 
+from dpocc.conf import CONF_DIR
 from dpocc.eogm.grid import EGO_FOOTPRINT, GridSpec, ego_footprint_mask
 from dpocc.eogm.rays import RangeImageProjector, frame_rays
 from dpocc.eogm.toy import ToyBox, ToyScene, pose_matrix, toy_calibration
 from dpocc.sources.frame import Frame, range_image_to_points
 
+PAPER = GridSpec.from_config(OmegaConf.load(CONF_DIR / "grid" / "paper.yaml"))  # the paper's grid
+
 
 def test_paper_grid_cell_centres():
-    g = GridSpec()
+    g = PAPER
     assert g.shape == (128, 128)
     # docs/decisions.md, "Vehicle frame and cell indexing": centre of index i at -21.1667 + i/3 m,
     # ego at the centre.
@@ -30,15 +34,17 @@ def test_small_grid_and_bad_values():
     g = GridSpec(32, 16, 0.5)
     assert g.y_centers()[0] == pytest.approx(-7.75) and g.x_centers()[-1] == pytest.approx(3.75)
     with pytest.raises(ValueError, match=r"grid\.height"):
-        GridSpec(height=1)
+        GridSpec(height=1, width=4, resolution=0.5)
     with pytest.raises(ValueError, match=r"grid\.resolution"):
-        GridSpec(resolution=0.0)
+        GridSpec(height=4, width=4, resolution=0.0)
     with pytest.raises(ValueError, match="unknown key"):
-        GridSpec.from_config({"heigth": 3})
+        GridSpec.from_config({"heigth": 3, "width": 4, "resolution": 0.5})
+    with pytest.raises(ValueError, match=r"missing key\(s\) \['resolution'\]"):
+        GridSpec.from_config({"height": 3, "width": 4})
 
 
 def test_ego_footprint_cells():
-    g = GridSpec()
+    g = PAPER
     m = ego_footprint_mask(g, EGO_FOOTPRINT)
     xs, ys = g.x_centers(), g.y_centers()
     # x in [-0.8, 4.371]: centres -0.5 ... 4.1667 (15 columns); y in [-1, 1]: 6 rows.

@@ -69,7 +69,7 @@ def plane_points(grid, per_cell=3, z=lambda x, y: 0.0 * x, rng=None):
 
 
 def test_flat_ground_and_an_obstacle():
-    g = GridSpec(36, 36)
+    g = GridSpec(36, 36, 1 / 3)
     pts = plane_points(g)
     box = np.stack(
         np.meshgrid(np.linspace(3.0, 4.0, 5), np.linspace(-1, 1, 7), np.linspace(0.0, 1.5, 6)), -1
@@ -85,7 +85,7 @@ def test_flat_ground_and_an_obstacle():
 
 
 def test_slope_is_followed_but_a_step_is_not():
-    g = GridSpec(24, 24)
+    g = GridSpec(24, 24, 1 / 3)
     # A 10 % ramp rising along x (3.3 cm per cell, within s = 0.12 m per ring) ...
     ramp = plane_points(g, z=lambda x, y: np.maximum(x - 2.0, 0.0) * 0.1)
     res = GroundSegmenter(g, SENSOR).segment(ramp)
@@ -100,7 +100,7 @@ def test_slope_is_followed_but_a_step_is_not():
 def test_seed_uses_the_real_sensor_height():
     # Vehicle-frame ground is z = 0. Seeding as the released code does (-0.2 m, a sensor-frame
     # value, with the sensor 2.184 m up) finds no ground at all.
-    g = GridSpec(16, 16)
+    g = GridSpec(16, 16, 1 / 3)
     pts = plane_points(g)
     assert GroundSegmenter(g, SENSOR).segment(pts).is_ground.all()
     bad = GroundSegmenter(g, SENSOR, GroundConfig(seed_z=-0.2 - 2.184)).segment(pts)
@@ -108,7 +108,7 @@ def test_seed_uses_the_real_sensor_height():
 
 
 def test_unevenly_spread_points_are_not_flat():
-    g = GridSpec(16, 16)
+    g = GridSpec(16, 16, 1 / 3)
     xyz = np.array([[2.1, 0.1, 0.0], [2.2, 0.2, 0.13]])  # one cell, spread 0.13 >= s
     assert not GroundSegmenter(g, SENSOR).segment(xyz).is_ground.any()
     xyz[1, 2] = 0.11
@@ -117,7 +117,7 @@ def test_unevenly_spread_points_are_not_flat():
 
 def test_matches_the_cell_by_cell_reference():
     rng = np.random.default_rng(3)
-    g = GridSpec(20, 18)
+    g = GridSpec(20, 18, 1 / 3)
     base = plane_points(g, per_cell=2, z=lambda x, y: 0.02 * x + 0.01 * y, rng=rng)
     base[:, 2] += rng.normal(0.0, 0.02, len(base))
     clutter = np.stack(
@@ -136,20 +136,20 @@ def test_matches_the_cell_by_cell_reference():
 
 
 def test_other_cell_size_and_errors():
-    g = GridSpec(24, 24)
+    g = GridSpec(24, 24, 1 / 3)
     pts = plane_points(g)
     seg = GroundSegmenter(g, SENSOR, GroundConfig(cell=0.5))
     assert seg.grid.shape == (16, 16)
     assert seg.segment(pts).is_ground.all()
     with pytest.raises(ValueError, match="outside the ground grid"):
-        GroundSegmenter(GridSpec(4, 4), np.array([5.0, 0.0]))
+        GroundSegmenter(GridSpec(4, 4, 1 / 3), np.array([5.0, 0.0]))
     with pytest.raises(ValueError, match=r"eogm\.ground\.flatness"):
         GroundConfig(flatness=0)
 
 
 def test_kerb_higher_than_s_needs_max_step():
     # A road at z = 0 and a sidewalk raised by a 0.15 m kerb for y > 2 m, with a car roof.
-    g = GridSpec(30, 30)
+    g = GridSpec(30, 30, 1 / 3)
     pts = plane_points(g, z=lambda x, y: np.where(y > 2.0, 0.15, 0.0))
     roof = np.stack(
         np.meshgrid(np.linspace(-3.0, -1.0, 9), np.linspace(-3.0, -2.0, 5), [1.5]), -1

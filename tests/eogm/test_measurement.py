@@ -59,7 +59,7 @@ def reference_free(grid, caster, occupied, az, reach):
 
 def test_ray_caster_matches_a_grid_walk():
     rng = np.random.default_rng(0)
-    g = GridSpec(30, 26)
+    g = GridSpec(30, 26, 1 / 3)
     caster = RayCaster(g, SENSOR, 96)
     for trial in range(3):
         occupied = rng.random(g.shape) < 0.04
@@ -75,7 +75,7 @@ def test_ray_caster_matches_a_grid_walk():
 
 
 def test_entries_are_an_exact_traversal():
-    g = GridSpec(16, 20)
+    g = GridSpec(16, 20, 1 / 3)
     caster = RayCaster(g, SENSOR, 40)
     for b, theta in enumerate(caster.bin_centers()):
         sel = caster.entry_bin == b
@@ -91,7 +91,7 @@ def wall_scene(**kw):
 
 
 def test_wall_free_before_occupied_at_unknown_behind():
-    g = GridSpec(64, 64)
+    g = GridSpec(64, 64, 1 / 3)
     pipe = EogmPipeline(g)
     meas, mask, stats = pipe.measure(wall_scene().frame(0))
     xs, ys = np.meshgrid(g.x_centers(), g.y_centers())
@@ -112,7 +112,7 @@ def test_wall_free_before_occupied_at_unknown_behind():
 
 
 def test_beams_without_return_reach_the_border():
-    g = GridSpec(32, 32)
+    g = GridSpec(32, 32, 1 / 3)
     scene = ToyScene(ground=False, beams=8, columns=256)  # nothing to hit at all
     pipe = EogmPipeline(g)
     meas, _, _ = pipe.measure(scene.frame(0))
@@ -144,4 +144,4 @@ def test_measurement_masses_and_config_errors():
     with pytest.raises(ValueError, match="azimuth_bins"):
         MeasurementConfig(azimuth_bins=2)
     with pytest.raises(ValueError, match="outside the grid"):
-        RayCaster(GridSpec(4, 4), np.array([3.0, 0.0]), 16)
+        RayCaster(GridSpec(4, 4, 1 / 3), np.array([3.0, 0.0]), 16)

@@ -40,7 +40,7 @@ def street(ego_speed=0.0):
 
 @pytest.mark.parametrize("ego_speed", [0.0, 8.0])
 def test_moving_box_masked_parked_box_not(ego_speed):
-    g = GridSpec(64, 64)
+    g = GridSpec(64, 64, 1 / 3)
     scene = street(ego_speed)
     pipe = EogmPipeline(g)
     f0, f1 = scene.frame(0), scene.frame(1)
@@ -56,7 +56,7 @@ def test_moving_box_masked_parked_box_not(ego_speed):
 
 
 def test_segment_outputs_and_last_frame():
-    g = GridSpec(48, 48)
+    g = GridSpec(48, 48, 1 / 3)
     scene = street(ego_speed=3.0)
     seg = process_segment(scene.frames(6), g)
     assert seg.masses.shape == (6, 2, 48, 48) and seg.masses.dtype == np.float16
@@ -73,7 +73,7 @@ def test_segment_outputs_and_last_frame():
 
 def test_ego_footprint_leaves_no_trail():
     # Driving on open ground: the cells the ego has just left are free, not occupied.
-    g = GridSpec(48, 48)
+    g = GridSpec(48, 48, 1 / 3)
     scene = ToyScene(ego_speed=10.0, beams=32, columns=1024)
     seg = process_segment(scene.frames(5), g)
     xs, ys = np.meshgrid(g.x_centers(), g.y_centers())
@@ -133,7 +133,7 @@ def test_split_static_dynamic():
 def test_pose_at_rest_and_rotated_lidar_give_the_same_grid():
     # The LiDAR's yaw in the vehicle frame (about 148 deg on the real TOP) must not change the
     # grid: only the column order of the range image changes.
-    g = GridSpec(32, 32)
+    g = GridSpec(32, 32, 1 / 3)
     scene = street()
     a, _, _ = EogmPipeline(g).measure(scene.frame(0))
     scene.lidar_yaw = math.radians(148.0)

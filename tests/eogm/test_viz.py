@@ -46,7 +46,7 @@ def test_viz_command_writes_a_picture(tmp_path, capsys):
     generate_dataset(
         src,
         tmp_path / "ds",
-        grid=GridSpec(32, 32),
+        grid=GridSpec(32, 32, 1 / 3),
         eogm=EogmConfig(),
         dataset={
             "sequence_length": 6,

@@ -12,6 +12,7 @@ import argparse
 
 import numpy as np
 
+from dpocc.eogm.grid import EGO_FOOTPRINT
 from dpocc.sources.frame import ObjectType
 
 __all__ = ["draw_bev", "main"]
@@ -23,7 +24,6 @@ CLASS_COLORS = {
     int(ObjectType.SIGN): "tab:orange",
     int(ObjectType.UNKNOWN): "tab:gray",
 }
-EGO_FOOTPRINT = (-0.8, 4.371, -1.0, 1.0)  # docs/decisions.md, "Ego footprint"
 
 
 def draw_bev(frame, moving: np.ndarray, out: str, extent: float = 50.0, title: str = "") -> None:

@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from dpocc.schema import WaymoConfig
 from dpocc.sources.frame import Boxes, Frame, LidarCalibration, ObjectType
 from dpocc.sources.waymo.schema import (
     BOX,
@@ -67,6 +68,8 @@ _BOX_TYPES = frozenset(int(t) for t in ObjectType)
 class WaymoSource:
     """Frames of the TOP LiDAR from a Waymo Open Dataset v2 root.
 
+    The defaults are :class:`dpocc.schema.WaymoConfig`'s (the ``source=waymo`` config).
+
     Args:
         root: directory holding ``{split}/{component}/{segment_context_name}.parquet`` for the
             components ``lidar``, ``lidar_calibration``, ``lidar_pose``, ``lidar_box`` and
@@ -91,9 +94,9 @@ class WaymoSource:
     def __init__(
         self,
         root: str | os.PathLike,
-        split: str = "training",
-        segments: Sequence[str] | None = None,
-        return_index: int = 1,
+        split: str = WaymoConfig.split,
+        segments: Sequence[str] | None = WaymoConfig.segments,
+        return_index: int = WaymoConfig.return_index,
     ) -> None:
         if root is None or not isinstance(root, str | os.PathLike) or str(root) == "":
             raise WaymoFormatError(f"WaymoSource.root must be a directory path, got {root!r}")
