@@ -1,6 +1,6 @@
-"""Installable, with its configs (issue 12): the wheel ships every YAML of ``dpocc/conf/``, the
-installed entry points find them from any directory (``pkg://dpocc.conf``), and a user's own
-config folder joins with ``hydra.searchpath``."""
+"""Installable, with its configs: the wheel ships every YAML of ``dpocc/conf/``; installed into
+a fresh virtual environment, its entry points find them from any directory
+(``pkg://dpocc.conf``); a user's own config folder joins with ``hydra.searchpath``."""
 
 from __future__ import annotations
 
@@ -21,9 +21,9 @@ CONF = REPO / "dpocc" / "conf"
 SOURCES = ["pyproject.toml", "README.md", "dpocc", "hydra_plugins"]
 
 
-def _pip(*args: str) -> None:
+def _pip(*args: str, python: str | Path = sys.executable) -> None:
     res = subprocess.run(
-        [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q", *args],
+        [python, "-m", "pip", "--disable-pip-version-check", "-q", *args],
         capture_output=True,
         text=True,
         timeout=300,
@@ -48,21 +48,37 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def site(wheel: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The wheel installed on its own (``pip install --target``), console scripts in bin/."""
-    site = tmp_path_factory.mktemp("install") / "site"
-    _pip("install", "--no-deps", "--target", str(site), str(wheel))
-    return site
+def venv(wheel: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fresh virtual environment with the wheel installed by its own pip (console scripts in
+    bin/). The dependencies (torch, Lightning, Hydra, ...) are this environment's, joined by a
+    ``.pth`` file rather than downloaded again; the checkout and this environment's editable
+    dpocc are not on its path (a ``.pth`` line adds a folder, not the ``.pth`` files in it)."""
+    env = tmp_path_factory.mktemp("venv") / "env"
+    res = subprocess.run(
+        [sys.executable, "-m", "venv", str(env)], capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    python = env / "bin" / "python"
+    purelib = subprocess.run(
+        [python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    ).stdout.strip()
+    deps = [p for p in sys.path if p.endswith("site-packages")]
+    Path(purelib, "dependencies.pth").write_text("\n".join(deps) + "\n")
+    _pip("install", "--no-deps", str(wheel), python=python)
+    return env
 
 
-def _run_installed(site: Path, cwd: Path, *cmd: str) -> subprocess.CompletedProcess:
-    """``cmd`` from ``cwd`` (outside the checkout) with the installed wheel first on the path."""
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]),
-        "PATH": os.pathsep.join([str(site / "bin"), os.environ["PATH"]]),
-        "PYTHONWARNINGS": "ignore",
-    }
+def _run_installed(venv: Path, cwd: Path, *cmd: str) -> subprocess.CompletedProcess:
+    """``cmd`` from ``cwd`` (outside the checkout) in the fresh environment: its bin/ first on
+    PATH, no PYTHONPATH."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["PATH"] = os.pathsep.join([str(venv / "bin"), os.environ["PATH"]])
+    env["PYTHONWARNINGS"] = "ignore"
+    if cmd[0] == "python":
+        cmd = (str(venv / "bin" / "python"), *cmd[1:])
     return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
 
 
@@ -77,11 +93,11 @@ def test_the_wheel_holds_every_config(wheel):
     assert "hydra_plugins/dpocc_schemas/__init__.py" in names  # the structured configs
 
 
-def test_dpocc_comes_from_the_installed_wheel(site, tmp_path):
-    code = "import dpocc; print(dpocc.__file__)"
-    res = _run_installed(site, tmp_path, sys.executable, "-c", code)
+def test_dpocc_comes_from_the_installed_wheel(venv, tmp_path):
+    code = "import dpocc, torch; print(dpocc.__file__)"
+    res = _run_installed(venv, tmp_path, "python", "-c", code)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert Path(res.stdout.strip()).resolve().is_relative_to(site.resolve()), res.stdout
+    assert Path(res.stdout.strip()).resolve().is_relative_to(venv.resolve()), res.stdout
 
 
 @pytest.mark.parametrize(
@@ -90,13 +106,13 @@ def test_dpocc_comes_from_the_installed_wheel(site, tmp_path):
         (["dpocc-train", "--cfg", "job"], "model._target_: dpocc.models.DoubleProng"),
         (["dpocc-train", "--help"], "model: double_prong, mim, prednet, predrnnpp"),
         (["dpocc-generate", "--help"], "grid: cpu, demo, paper, small, tiny"),
-        ([sys.executable, "-m", "dpocc.generate", "--cfg", "job"], "grid.height: 128"),
+        (["python", "-m", "dpocc.generate", "--cfg", "job"], "grid.height: 128"),
         (["dpocc-pipeline", "demo", "--help"], "cpu_study, demo, paper"),
     ],
     ids=["train-cfg", "train-help", "generate-help", "generate-cfg", "pipeline-help"],
 )
-def test_installed_entry_points_find_their_configs(site, tmp_path, cmd, expected):
-    res = _run_installed(site, tmp_path, *cmd)
+def test_installed_entry_points_find_their_configs(venv, tmp_path, cmd, expected):
+    res = _run_installed(venv, tmp_path, *cmd)
     assert res.returncode == 0, res.stderr[-3000:]
     if "--cfg" in cmd:
         key, value = expected.split(": ")
@@ -135,12 +151,12 @@ def test_a_user_config_folder_adds_an_option(tmp_path):
 
 
 @pytest.mark.slow  # imports torch and Lightning: about 10 s on a busy 2-core machine
-def test_a_user_config_folder_with_the_installed_wheel(site, tmp_path):
+def test_a_user_config_folder_with_the_installed_wheel(venv, tmp_path):
     """The README's command, ``dpocc-train model=my_net hydra.searchpath=[file://...]``, with
     dpocc installed from the wheel."""
     confs = _user_confs(tmp_path)
     args = ["model=my_net", f"hydra.searchpath=[file://{confs}]", "--cfg", "job"]
-    res = _run_installed(site, tmp_path, "dpocc-train", *args)
+    res = _run_installed(venv, tmp_path, "dpocc-train", *args)
     assert res.returncode == 0, res.stderr[-3000:]
     cfg = OmegaConf.create(res.stdout)  # what --cfg job printed
     assert cfg.model._target_ == "dpocc.models.PredNet"
