@@ -109,19 +109,6 @@ def _uses_ddp(trainer_cfg: DictConfig) -> bool:
     return False
 
 
-def _grid_shape(manifest: dict[str, Any]) -> tuple[int, int] | None:
-    grid = manifest.get("grid", {})
-    for keys in (("height", "width"), ("rows", "cols"), ("size_y", "size_x")):
-        if all(k in grid for k in keys):
-            return int(grid[keys[0]]), int(grid[keys[1]])
-    size = grid.get("size") or grid.get("shape")
-    if isinstance(size, int):
-        return size, size
-    if isinstance(size, list | tuple) and len(size) == 2:
-        return int(size[0]), int(size[1])
-    return None
-
-
 def validate_config(cfg: DictConfig) -> dict[str, Any]:
     """Fail before any work on a bad config; return the dataset manifest.
 
@@ -166,12 +153,11 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
             f"stage.sequence_length={seq} but the dataset at {root} has windows of "
             f"{seq_data} frames"
         )
-    shape = _grid_shape(manifest)
-    if shape is not None:
-        _fit_model_to_grid(cfg, shape, root)
+    shape = int(manifest["grid"]["height"]), int(manifest["grid"]["width"])  # load_manifest checked
+    _fit_model_to_grid(cfg, shape, root)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     down = _model_downsampling(model_cfg)
-    if shape is not None and down > 1 and (shape[0] % down or shape[1] % down):
+    if down > 1 and (shape[0] % down or shape[1] % down):
         raise ConfigError(
             f"grid {shape[0]}x{shape[1]} of {root} is not divisible by the downsampling factor "
             f"{down} of model={model_cfg.get('_target_')}; use a grid whose size is a multiple "
