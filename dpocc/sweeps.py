@@ -6,7 +6,9 @@ per stage in ``<job>/<stage>/``); its row is its last finished stage. Written to
 
 - ``sweep.md`` and ``sweep.csv``: one row per job: its number, the values of every override
   that differs between the jobs (the swept values), the network, stage, parameters, epochs
-  trained, and the validation and test MSE, dynamic MSE and IS, each mean ± standard error.
+  trained, and the validation and test MSE, dynamic MSE and IS, each mean ± standard error
+  (Table I's: over the predicted steps; the CSV adds ``*_window_se``, the sampling error over
+  the windows, where the run's evaluation measured it).
   Validation metrics are those of the epoch with the lowest val/mse (the checkpoint the test
   scores; ``val_best`` of ``metrics.json``). Test metrics come from ``metrics.json``
   (``test_after_fit``) or ``eval/test_metrics.json`` (``python -m dpocc.evaluate <run>``).
@@ -187,7 +189,7 @@ def sweep_report(
     csv_head = ["job", *keys, "model", "stage", "parameters", "epochs"]
     for split in ("val", "test"):
         for metric, _, _ in SWEEP_METRICS:
-            csv_head += [f"{split}_{metric}", f"{split}_{metric}_se"]
+            csv_head += [f"{split}_{metric}", f"{split}_{metric}_se", f"{split}_{metric}_window_se"]
     csv_rows = []
     for r in rows:
         s, d = r["summary"], r["description"]
@@ -199,7 +201,7 @@ def sweep_report(
             for metric, _, scale in SWEEP_METRICS:
                 res = (r[split] or {}).get(metric)
                 cells.append(_pm(res, scale))
-                line += [res.get("mean") if res else None, res.get("se") if res else None]
+                line += [(res or {}).get(k) for k in ("mean", "se", "window_se")]
         md.append("| " + " | ".join(map(str, cells)) + " |")
         csv_rows.append(line)
     for b in base_rows:
@@ -209,7 +211,7 @@ def sweep_report(
             for metric, _, scale in SWEEP_METRICS:
                 res = b[split][metric]
                 cells.append(_pm(res, scale))
-                line += [res["mean"], res["se"]]
+                line += [res["mean"], res["se"], res["window_se"]]
         md.append("| " + " | ".join(cells) + " |")
         csv_rows.append(line)
     text = "\n".join(md) + "\n"

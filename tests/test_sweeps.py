@@ -196,7 +196,7 @@ def _fake_job(sweep_dir: Path, num: int, alpha: str, data: Path, mse: float) -> 
             "epochs": 3,
             "val": {n: _metric(9.0) for n in metrics},  # the last epoch: not the one compared
             "val_best": {**metrics, "epoch": 1},
-            "test": {n: _metric(v["mean"] * 2) for n, v in metrics.items()},
+            "test": {n: {**_metric(v["mean"] * 2), "window_se": 0.5} for n, v in metrics.items()},
         }
         (run / "metrics.json").write_text(json.dumps(summary))
     return job
@@ -220,10 +220,12 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
     assert [float(r["val_mse"]) for r in rows[:3]] == pytest.approx([0.02, 0.01, 0.03])
     assert [float(r["test_is"]) for r in rows[:3]] == pytest.approx([0.12, 0.06, 0.18])
     assert float(rows[1]["val_dynamic_mse_se"]) == pytest.approx(0.002)
+    assert rows[1]["val_mse_window_se"] == "" and float(rows[1]["test_mse_window_se"]) == 0.5
     assert [r["model"] for r in rows[3:]] == ["persistence", "ego_persistence", "vacuous"]
     own = evaluate_baseline("vacuous", toy_dataset, tmp_path / "own", split="val", extrap_start=5)
     assert float(rows[5]["val_is"]) == pytest.approx(own["is"]["mean"])
     assert 0 < own["mse"]["window_se"] < own["mse"]["mean"]  # the sampling error, measured
+    assert float(rows[5]["val_mse_window_se"]) == pytest.approx(own["mse"]["window_se"])
     md = (out / "sweep.md").read_text().splitlines()
     assert md[2] == (
         "| 0 | 1 | Double-prong | stage 2 | 0.21M | 3 | 2.00 ± 0.20 | 40.00 ± 4.00 | 0.06 ± 0.01 "
