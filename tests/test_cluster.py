@@ -10,7 +10,8 @@ import pytest
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import OmegaConf, open_dict
-from test_train import CONF, FAST, SMALL, _cli
+from test_train import CONF, FAST, SMALL
+from toydata import run_train_cli
 
 from dpocc.cluster import SLURM_LAUNCHER, ddp_refusal
 from dpocc.train import ConfigError, build, validate_config
@@ -203,7 +204,7 @@ def test_two_job_sweep_through_submitit_local(toy_dataset, tmp_path):
     """Each job runs in its own process started by submitit and gets its own run directory,
     config, metrics and TensorBoard events."""
     sweep = tmp_path / "sweep"
-    res = _cli(
+    res = run_train_cli(
         [
             "-m",
             "hydra/launcher=local",

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
-from test_train import FAST, SMALL, _cli
+from test_train import FAST, SMALL
+from toydata import run_train_cli
 
 optuna = pytest.importorskip(
     "optuna",
@@ -99,7 +100,7 @@ def test_a_study_keeps_its_search_space(tmp_path):
 
 def test_two_trials_search_alpha_on_the_metric_the_config_names(toy_dataset, tmp_path):
     sweep = tmp_path / "sweep"
-    res = _cli(_search_args(toy_dataset, sweep, ["objective=val/is"]), tmp_path)
+    res = run_train_cli(_search_args(toy_dataset, sweep, ["objective=val/is"]), tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     rows = _trials(sweep)
     assert [(r["number"], r["state"]) for r in rows] == [("0", "COMPLETE"), ("1", "COMPLETE")]
@@ -148,7 +149,7 @@ def test_an_interrupted_search_resumes_the_same_study(toy_dataset, tmp_path):
     kept = Path(_trials(sweep)[0]["job_dir"]) / "metrics.json"
     kept_mtime = kept.stat().st_mtime_ns
 
-    res = _cli(_search_args(toy_dataset, sweep), tmp_path)
+    res = run_train_cli(_search_args(toy_dataset, sweep), tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     trials = _study(sweep).trials
     assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL, TrialState.COMPLETE]
@@ -166,7 +167,7 @@ def test_an_interrupted_search_resumes_the_same_study(toy_dataset, tmp_path):
 @pytest.mark.slow
 def test_a_failing_trial_stops_the_search_and_is_recorded(toy_dataset, tmp_path):
     sweep = tmp_path / "sweep"
-    res = _cli(_search_args(toy_dataset, sweep, ["objective=val/loss"]), tmp_path)
+    res = run_train_cli(_search_args(toy_dataset, sweep, ["objective=val/loss"]), tmp_path)
     assert res.returncode != 0
     assert "objective must be one of val/mse" in res.stderr
     rows = _trials(sweep)
