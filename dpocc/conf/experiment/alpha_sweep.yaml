@@ -1,7 +1,7 @@
 # @package _global_
 # How much weight should the full-eOGM term get? The paper picked alpha = 10 on validation
-# (paper, IV-B). The double prong at the CPU study's scale (experiment/cpu_study.yaml), both
-# stages per job, one job per value (experiments/alpha_sweep/README.md):
+# (paper, IV-B). The double prong with the CPU study's settings (experiment/cpu_study.yaml) and a
+# fixed budget (below), both stages per job, one job per value (experiments/alpha_sweep/README.md):
 #   python -m dpocc.train experiment=alpha_sweep data.root=outputs/cpu_study/data \
 #       hydra.sweep.dir=outputs/alpha_sweep
 #   python -m dpocc.report --sweep outputs/alpha_sweep --out experiments/alpha_sweep

@@ -1,7 +1,8 @@
 # @package _global_
-# Does the dilated second layer of the dynamic prong help (paper, III-C)? The double prong at
-# the CPU study's scale (experiment/cpu_study.yaml), both stages per job, its dynamic prong's two
-# layers with dilation (1, 2), the paper's, against (1, 1) (experiments/dilation_ablation/):
+# Does the dilated second layer of the dynamic prong help (paper, III-C)? The double prong with
+# the CPU study's settings (experiment/cpu_study.yaml) and a fixed budget (below), both stages
+# per job, its dynamic prong's two layers with dilation (1, 2), the paper's, against (1, 1)
+# (experiments/dilation_ablation/):
 #   python -m dpocc.train experiment=dilation_ablation data.root=outputs/cpu_study/data \
 #       hydra.sweep.dir=outputs/dilation_ablation
 #   python -m dpocc.report --sweep outputs/dilation_ablation --out experiments/dilation_ablation
