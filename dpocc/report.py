@@ -254,12 +254,11 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
 def _init_run(init: Path, run: Path) -> Path | None:
     """The run directory of an ``init_from`` checkpoint (``<run>/checkpoints/<file>.ckpt``); a
     relative path was relative to where training ran: here, or a folder above ``run``."""
-    for base in (Path.cwd(), *run.resolve().parents):
-        parent = (init if init.is_absolute() else base / init).parent.parent
+    bases = [Path("/")] if init.is_absolute() else [Path.cwd(), *run.resolve().parents]
+    for base in bases:
+        parent = (base / init).parent.parent
         if (parent / rundir.CONFIG).is_file():
             return parent
-        if init.is_absolute():
-            break
     return None
 
 
