@@ -16,9 +16,7 @@ TOY_SEQUENCE = 8
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_train_cli(
-    args: list[str], cwd: Path, quiet: bool = True, timeout: float = 300
-) -> subprocess.CompletedProcess:
+def run_train_cli(args: list[str], cwd: Path, quiet: bool = True) -> subprocess.CompletedProcess:
     """``python -m dpocc.train *args`` in ``cwd``, the checkout and ``tests/`` (test callbacks
     such as ``signal_at``) on the path; ``quiet`` ignores Python warnings, otherwise the
     environment's warning filters are dropped so that a test sees every warning."""
@@ -32,7 +30,7 @@ def run_train_cli(
         env=env,
         capture_output=True,
         text=True,
-        timeout=timeout,
+        timeout=300,
     )
 
 
