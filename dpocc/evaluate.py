@@ -29,6 +29,7 @@ from dpocc import rundir
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch
+from dpocc.precision import resolve_precision
 from dpocc.quiet import quiet_lightning
 from dpocc.rundir import find_checkpoint
 
@@ -103,7 +104,11 @@ def evaluate_run(
         logger=False,
         enable_checkpointing=False,
         enable_model_summary=False,
-        precision=cfg.trainer.get("precision", "32-true") if accelerator != "cpu" else "32-true",
+        precision=(
+            resolve_precision(cfg.trainer.get("precision", "32-true"), accelerator)
+            if accelerator != "cpu"
+            else "32-true"
+        ),
     )
     if split == "test":
         trainer.test(module, datamodule=datamodule, verbose=False)

@@ -51,6 +51,7 @@ from dpocc.forecaster import OccupancyForecaster
 from dpocc.guards import FiniteWeightsGuard
 from dpocc.labels import override_values
 from dpocc.metrics import METRIC_NAMES
+from dpocc.precision import resolve_precision
 from dpocc.quiet import quiet_lightning
 from dpocc.resume import (
     AtomicCheckpointIO,
@@ -308,6 +309,7 @@ def build(
         }
     trainer = hydra.utils.instantiate(
         cfg.trainer,
+        precision=resolve_precision(cfg.trainer.precision, str(cfg.trainer.accelerator)),
         callbacks=all_callbacks,
         logger=_instantiate_dict(cfg.get("logger"), logger_kwargs) or False,
         default_root_dir=str(cfg.run_dir),

@@ -83,6 +83,7 @@ import torch
 from torch import Tensor, nn
 
 from dpocc.models.base import Prediction
+from dpocc.models.ops import Conv1x1
 from dpocc.models.recurrent import RecurrentForecaster, check_positive_int, conv2d
 from dpocc.models.variants import check_variant
 
@@ -106,7 +107,7 @@ class SpatioTemporalLSTMCell(nn.Module):
         self.temporal = conv2d(in_channels + hidden, 4 * hidden, kernel_size)  # [i, f, o, g]
         self.spatial = conv2d(in_channels + hidden, 3 * hidden, kernel_size)  # [i', f', g']
         self.output_gate = conv2d(2 * hidden, hidden, kernel_size)
-        self.cell_output = nn.Conv2d(2 * hidden, hidden, 1)
+        self.cell_output = Conv1x1(2 * hidden, hidden)
         with torch.no_grad():
             self.temporal.bias[hidden : 2 * hidden].fill_(1.0)
             self.spatial.bias[hidden : 2 * hidden].fill_(1.0)
@@ -173,7 +174,7 @@ class MIMBlock(nn.Module):
         self.non_stationary = PeepholeModule(in_channels, hidden, kernel_size, height, width)
         self.stationary = PeepholeModule(hidden, hidden, kernel_size, height, width)
         self.output_gate = conv2d(2 * hidden, hidden, kernel_size)
-        self.cell_output = nn.Conv2d(2 * hidden, hidden, 1)
+        self.cell_output = Conv1x1(2 * hidden, hidden)
         with torch.no_grad():
             self.spatial.bias[hidden : 2 * hidden].fill_(1.0)
 
@@ -212,7 +213,7 @@ class ReleasedSpatioTemporalLSTMCell(nn.Module):
         self.input_conv = conv2d(in_channels, 4 * hidden, kernel_size)  # X: [i, g, f, o]
         self.hidden_conv = conv2d(hidden, 4 * hidden, kernel_size)  # H_{t-1}: [i, g, f, o]
         self.memory_conv = conv2d(hidden, 4 * hidden, kernel_size)  # M: [i', g', f', o]
-        self.cell_output = nn.Conv2d(2 * hidden, hidden, 1)  # W_1x1
+        self.cell_output = Conv1x1(2 * hidden, hidden)  # W_1x1
         with torch.no_grad():  # f and f' start at a total bias of 1 (released: + 1)
             self.input_conv.bias[2 * hidden : 3 * hidden].fill_(1.0)
             self.hidden_conv.bias[2 * hidden : 3 * hidden].zero_()
@@ -291,7 +292,7 @@ class ReleasedMIMBlock(nn.Module):
             in_channels, hidden, kernel_size, height, width
         )
         self.stationary = ReleasedPeepholeModule(hidden, hidden, kernel_size, height, width)
-        self.cell_output = nn.Conv2d(2 * hidden, hidden, 1)  # W_1x1
+        self.cell_output = Conv1x1(2 * hidden, hidden)  # W_1x1
         with torch.no_grad():  # f' starts at a total bias of 1 (released: + 1)
             self.input_conv.bias[2 * hidden : 3 * hidden].fill_(1.0)
             self.memory_conv.bias[2 * hidden : 3 * hidden].zero_()
@@ -387,7 +388,7 @@ class MIM(RecurrentForecaster):
         self.blocks = nn.ModuleList(
             block(nh, nh, k, self.height, self.width) for _ in range(self.n_layers - 1)
         )
-        self.readout = nn.Conv2d(nh, 2, 1)
+        self.readout = Conv1x1(nh, 2)
         self.set_output(output)
 
     def forward(

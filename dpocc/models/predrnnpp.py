@@ -51,6 +51,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from dpocc.models.ops import Conv1x1
 from dpocc.models.recurrent import RecurrentForecaster, check_positive_int, conv2d
 from dpocc.models.variants import check_variant
 
@@ -75,7 +76,7 @@ class ReleasedCausalLSTMCell(nn.Module):
         self.memory_conv = conv2d(hidden, 3 * hidden, kernel_size)  # M: [i', f', W_mm]
         self.new_cell_conv = conv2d(hidden, 4 * hidden, kernel_size)  # C_t: [i', f', g', o]
         self.new_memory_conv = conv2d(hidden, hidden, kernel_size)  # M_t: [o]
-        self.cell_output = nn.Conv2d(2 * hidden, hidden, 1)  # W_1x1
+        self.cell_output = Conv1x1(2 * hidden, hidden)  # W_1x1
         with torch.no_grad():  # forget gates f, f' start at a total bias of 1 (released: + 1)
             for j in (1, 4):
                 self.input_conv.bias[j * hidden : (j + 1) * hidden].fill_(1.0)
@@ -210,7 +211,7 @@ class PredRNNpp(RecurrentForecaster):
         cell = ReleasedCausalLSTMCell if released else CausalLSTMCell
         self.cells = nn.ModuleList(cell(2 if i == 0 else nh, nh, k) for i in range(self.n_layers))
         self.ghu = GradientHighwayUnit(nh, nh, k, split=released) if self.n_layers > 1 else None
-        self.readout = nn.Conv2d(nh, 2, 1)
+        self.readout = Conv1x1(nh, 2)
         self.set_output(output)
 
     def initial_state(
