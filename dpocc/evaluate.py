@@ -185,7 +185,9 @@ def evaluate_baseline(
     loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
     with torch.no_grad():
         for batch in loader:
-            pred = fn(batch["masses"], batch["poses"], grid, extrap_start, **options)
+            pred = fn(
+                batch["masses"], batch["poses"], grid, extrap_start, mask=batch["mask"], **options
+            )
             s = slice(extrap_start, None)
             score_batch(batch["masses"][:, s], batch["mask"][:, s], pred, metrics)
     res = metric_results(metrics)

@@ -490,7 +490,12 @@ def build_report(
             preds = {name: m.predict_masses(batch)[0] for name, m in modules.items()}
             for label, model in base_rows.items():
                 pred = baseline_predict(
-                    model, item["masses"][None], item["poses"][None], ds.manifest, extrap
+                    model,
+                    item["masses"][None],
+                    item["poses"][None],
+                    ds.manifest,
+                    extrap,
+                    mask=item["mask"][None],
                 )
                 preds[label] = pred[0]
         inputs, truth = item["masses"][:extrap], item["masses"][extrap:]
