@@ -91,7 +91,7 @@ def load_results(
     runs: Sequence[str | Path], split: str = "test", baselines: Sequence[str | Path] = ()
 ) -> list[dict[str, Any]]:
     """Read the results of runs and baselines: the networks in the paper's model order, then
-    the baselines (persistence, ego persistence, vacuous).
+    the baselines (persistence, ego persistence, vacuous, constant velocity).
 
     Args:
         runs: training run directories (``eval/<split>_metrics.json``); a baseline result

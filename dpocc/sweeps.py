@@ -153,7 +153,12 @@ def sweep_report(
     sweep_dir: str | Path,
     out_dir: str | Path,
     *,
-    baselines: Sequence[str] = ("persistence", "ego_persistence", "vacuous"),
+    baselines: Sequence[str] = (
+        "persistence",
+        "ego_persistence",
+        "vacuous",
+        "constant_velocity",
+    ),
 ) -> dict[str, Any]:
     """Write ``sweep.md``, ``sweep.csv`` and ``sweep.png`` for a multirun directory (module
     docstring); return the rows (``job``, ``overrides``, ``summary``, ``test``) and paths."""

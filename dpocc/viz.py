@@ -51,6 +51,7 @@ BASELINE_STYLE = {  # dashed and grey, so that the networks stand out in Figure 
     "persistence": {"color": "0.25", "marker": "s"},
     "ego_persistence": {"color": "0.5", "marker": "^"},
     "vacuous": {"color": "0.7", "marker": "x"},
+    "constant_velocity": {"color": "0.0", "marker": "d"},  # the one that moves objects: darkest
 }
 FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (paper, Figure 3)
 ROW_LABEL_WIDTH = 18  # characters per line of a Figure 3 row label (written across)

@@ -237,7 +237,7 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
     prednet = trained_runs["prednet"]
     evaluate_run(prednet, accelerator="cpu")
     bases = []
-    for name in ("persistence", "ego_persistence", "vacuous"):
+    for name in ("persistence", "ego_persistence", "vacuous", "constant_velocity"):
         evaluate_baseline(name, toy_dataset, tmp_path / "baselines" / name)
         bases.append(tmp_path / "baselines" / name)
     out = tmp_path / "report"
@@ -248,16 +248,23 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
         "| Persistence",
         "| Ego persistence",
         "| Vacuous",
+        "| Constant velocity",
     ]
     assert all(line.split(" | ")[1] == "0" for line in table[3:])
     written = build_report([prednet], tmp_path / "r2", baselines=bases, sequences=[1])
-    assert written["rows"] == ["PredNet, stage 2", "Persistence", "Ego persistence", "Vacuous"]
+    assert written["rows"] == [
+        "PredNet, stage 2",
+        "Persistence",
+        "Ego persistence",
+        "Vacuous",
+        "Constant velocity",
+    ]
     assert Path(written["figure3"][0]).stat().st_size > 10_000
     # Only baselines: the dataset must be named.
     with pytest.raises(ValueError, match="needs --data-root"):
         build_report([], tmp_path / "r3", baselines=bases)
     only = build_report([], tmp_path / "r3", baselines=bases, data_root=str(toy_dataset))
-    assert only["rows"] == ["Persistence", "Ego persistence", "Vacuous"]
+    assert only["rows"] == ["Persistence", "Ego persistence", "Vacuous", "Constant velocity"]
 
 
 @pytest.mark.slow

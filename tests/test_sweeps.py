@@ -124,6 +124,7 @@ def test_report_sweep_writes_one_row_per_job_and_the_baselines(sweep, toy_datase
         "persistence",
         "ego_persistence",
         "vacuous",
+        "constant_velocity",
     ]
     assert [r["loss.alpha"] for r in rows[:2]] == ["1", "10"]
     for row, job in zip(rows, _jobs(sweep), strict=False):
@@ -221,7 +222,12 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
     assert [float(r["test_is"]) for r in rows[:3]] == pytest.approx([0.12, 0.06, 0.18])
     assert float(rows[1]["val_dynamic_mse_se"]) == pytest.approx(0.002)
     assert rows[1]["val_mse_window_se"] == "" and float(rows[1]["test_mse_window_se"]) == 0.5
-    assert [r["model"] for r in rows[3:]] == ["persistence", "ego_persistence", "vacuous"]
+    assert [r["model"] for r in rows[3:]] == [
+        "persistence",
+        "ego_persistence",
+        "vacuous",
+        "constant_velocity",
+    ]
     own = evaluate_baseline("vacuous", toy_dataset, tmp_path / "own", split="val", extrap_start=5)
     assert float(rows[5]["val_is"]) == pytest.approx(own["is"]["mean"])
     assert 0 < own["mse"]["window_se"] < own["mse"]["mean"]  # the sampling error, measured

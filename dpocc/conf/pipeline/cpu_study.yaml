@@ -21,6 +21,6 @@ train:
   - size=demo                      # dpocc/conf/model_size/demo/: the widths that fit the time
   - test_after_fit=false           # the pipeline's evaluation step scores the test split
 models: [double_prong, mim, predrnnpp, prednet]
-baselines: [persistence, ego_persistence, vacuous]
+baselines: [persistence, ego_persistence, vacuous, constant_velocity]
 report:
   sequences: [0, 5]

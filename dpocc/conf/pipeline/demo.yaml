@@ -24,7 +24,7 @@ train:
 models: [double_prong, mim, predrnnpp, prednet]
 # Scored on the same test windows by the same metrics, into <out>/baselines/<name>/
 # (docs/baselines.md); rows of Table I and dashed curves of Figure 4.
-baselines: [persistence, ego_persistence, vacuous]
+baselines: [persistence, ego_persistence, vacuous, constant_velocity]
 # Steps per stage: 60 (2 epochs of 120 windows, batch 4) for the PredNets; the recurrent
 # baselines cost 1.2-1.7x more per step than the double prong here and get 24
 # (experiments/demo/README.md).

@@ -16,6 +16,6 @@ train:               # python -m dpocc.train overrides, both stages
 models: [double_prong, mim, predrnnpp, prednet]
 # Scored on the same test windows by the same metrics, into <out>/baselines/<name>/
 # (docs/baselines.md); rows of Table I and dashed curves of Figure 4.
-baselines: [persistence, ego_persistence, vacuous]
+baselines: [persistence, ego_persistence, vacuous, constant_velocity]
 report:
   sequences: [0, 10, 20]
