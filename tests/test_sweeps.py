@@ -237,5 +237,5 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
         "| 0 | 1 | Double-prong | stage 2 | 0.21M | 3 | 2.00 ± 0.20 | 40.00 ± 4.00 | 0.06 ± 0.01 "
         "| 4.00 ± 0.40 | 80.00 ± 8.00 | 0.12 ± 0.01 |"
     )
-    assert len(md) == 2 + 3 + 3  # head, three jobs, three baselines; the stopped job left out
+    assert len(md) == 2 + 3 + 4  # head, three jobs, four baselines; the stopped job left out
     assert (out / "sweep.png").stat().st_size > 10_000
