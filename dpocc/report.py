@@ -91,7 +91,7 @@ def load_results(
     runs: Sequence[str | Path], split: str = "test", baselines: Sequence[str | Path] = ()
 ) -> list[dict[str, Any]]:
     """Read the results of runs and baselines: the networks in the paper's model order, then
-    the baselines (persistence, ego persistence, vacuous).
+    the baselines (persistence, ego persistence, vacuous, constant velocity).
 
     Args:
         runs: training run directories (``eval/<split>_metrics.json``); a baseline result
@@ -490,7 +490,12 @@ def build_report(
             preds = {name: m.predict_masses(batch)[0] for name, m in modules.items()}
             for label, model in base_rows.items():
                 pred = baseline_predict(
-                    model, item["masses"][None], item["poses"][None], ds.manifest, extrap
+                    model,
+                    item["masses"][None],
+                    item["poses"][None],
+                    ds.manifest,
+                    extrap,
+                    mask=item["mask"][None],
                 )
                 preds[label] = pred[0]
         inputs, truth = item["masses"][:extrap], item["masses"][extrap:]
