@@ -29,6 +29,7 @@ from torch import nn
 from dpocc import evidential
 from dpocc.losses import forecast_loss
 from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch
+from dpocc.prongs import ProngDiagnostics, prong_grad_norms
 
 __all__ = ["OccupancyForecaster"]
 
@@ -130,6 +131,8 @@ class OccupancyForecaster(L.LightningModule):
         self.results: dict[str, dict[str, Any]] = {}
         self._train_sums: dict[str, tuple[float, int]] = {}  # loss name: (sum * batch, windows)
         self._figure_batch: dict[str, torch.Tensor] | None = None
+        # The double prong's per-prong signals (dpocc/prongs.py); None for other networks.
+        self.prongs = ProngDiagnostics() if getattr(self.net, "has_dynamic_output", False) else None
 
     def configure_evaluation(self, extrap_start: int | None) -> None:
         """Switch the predicted frames (e.g. a stage-1 network evaluated recursively from 5 inputs)
@@ -204,6 +207,11 @@ class OccupancyForecaster(L.LightningModule):
             self._train_sums[k] = (total + float(v.detach()) * bs, count + bs)
         return loss
 
+    def on_before_optimizer_step(self, optimizer: Any) -> None:
+        if self.prongs is not None:
+            for name, value in prong_grad_norms(self.net).items():
+                self.log(f"train/prongs/{name}", value, on_step=True, on_epoch=False)
+
     def on_train_epoch_end(self) -> None:
         # Epoch means of the training losses, weighted by batch size. They are kept here rather
         # than by Lightning (on_epoch=True) because Lightning's running sums are not saved in
@@ -245,8 +253,12 @@ class OccupancyForecaster(L.LightningModule):
 
     def validation_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
         out = self(batch["masses"], batch["mask"])
-        loss, _ = self._loss(batch, out)
+        loss, terms = self._loss(batch, out)
         self.log("val/loss", loss, on_epoch=True, sync_dist=True, batch_size=len(batch["masses"]))
+        if self.prongs is not None and not self.trainer.sanity_checking:
+            self.prongs.update(
+                batch["masses"], batch["mask"], out, self.first_target, self.extrap_start, terms
+            )
         pred = self._evaluate(batch, self.val_metrics, out)
         if batch_idx == 0 and self._figure_batch is None:
             self._figure_batch = {
@@ -276,6 +288,13 @@ class OccupancyForecaster(L.LightningModule):
             return
         self.results["val"] = res
         self.results["val"]["epoch"] = int(self.current_epoch)
+        if self.prongs is not None:
+            signals = self.prongs.compute()
+            self.prongs.reset()
+            res["prongs"] = signals
+            for name, value in signals.items():
+                if name != "dynamic_cells" and math.isfinite(value):
+                    self.log(f"val/prongs/{name}", value)
         # The epoch of the lowest val/mse (the default checkpoint's, which the test scores):
         # what a sweep compares, and what TensorBoard's HPARAMS tab shows as hp/val_*.
         best = self.results.get("val_best")
