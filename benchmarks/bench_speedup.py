@@ -35,7 +35,10 @@ sys.path.insert(0, sys.argv[6])
 from training_step import build_training_step
 
 model, size, stage = sys.argv[1:4]
-step, precision, _ = build_training_step(model, size, stage, int(sys.argv[4]), int(sys.argv[5]))
+experiment = sys.argv[7] if len(sys.argv) > 7 else None
+step, precision, _ = build_training_step(
+    model, size, stage, int(sys.argv[4]), int(sys.argv[5]), experiment
+)
 step()  # warm-up
 print(json.dumps({"precision": precision, "threads": torch.get_num_threads()}), flush=True)
 for line in sys.stdin:
@@ -48,7 +51,7 @@ for line in sys.stdin:
 def start(src: Path, args: argparse.Namespace, model: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(src), OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-c", CHILD, model, args.size, args.stage, str(args.grid)]
-    cmd += [str(args.batch), str(Path(__file__).resolve().parent)]
+    cmd += [str(args.batch), str(Path(__file__).resolve().parent), args.experiment or ""]
     return subprocess.Popen(
         cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd="/"
     )
@@ -72,13 +75,19 @@ def main() -> None:
     p.add_argument("--grid", type=int, default=48, help="grid cells per side")
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--rounds", type=int, default=7)
+    p.add_argument(
+        "--experiment",
+        default="cpu_study",
+        help="experiment preset the step is built with ('' for none): cpu_study, demo, ...",
+    )
     args = p.parse_args()
     if not (args.baseline / "dpocc" / "__init__.py").is_file():
         p.error(f"--baseline {args.baseline}: not a dpocc source tree (no dpocc/__init__.py)")
 
     print(
         f"grid {args.grid} x {args.grid}, batch {args.batch}, 20 frames, size={args.size}, "
-        f"stage={args.stage}, one thread; baseline {args.baseline}"
+        f"stage={args.stage}, experiment={args.experiment or None}, one thread; "
+        f"baseline {args.baseline}"
     )
     print(f"{'model':14s} {'side':9s} {'precision':10s} {'min s':>7s} {'median s':>9s}")
     for model in args.models.split(","):

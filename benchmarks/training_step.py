@@ -12,10 +12,11 @@ import torch
 
 
 def build_training_step(
-    model: str, size: str, stage: str, grid: int, batch: int
+    model: str, size: str, stage: str, grid: int, batch: int, experiment: str | None = None
 ) -> tuple[Callable[[], float], str, torch.nn.Module]:
     """The training step of ``model`` at size preset ``size`` in ``stage`` on a ``grid x grid``
-    grid with ``batch`` windows of the stage's length.
+    grid with ``batch`` windows of the stage's length, with ``experiment=<experiment>`` when
+    given (``cpu_study``: the settings of the CPU study and the sweeps).
 
     The LightningModule comes from Hydra's composition of ``train.yaml`` and
     ``hydra.utils.instantiate`` of its ``module`` group, as in training; the batch is random
@@ -31,7 +32,12 @@ def build_training_step(
     from omegaconf import open_dict
 
     with initialize_config_module("dpocc.conf", version_base=None):
-        cfg = compose("train", overrides=[f"model={model}", f"size={size}", f"stage={stage}"])
+        overrides = [f"model={model}", f"size={size}", f"stage={stage}"]
+        cfg = compose(
+            "train", overrides=overrides + ([f"experiment={experiment}"] * bool(experiment))
+        )
+    with open_dict(cfg):
+        cfg.data.batch_size = batch
     with open_dict(cfg):
         for key in ("height", "width"):
             if key in cfg.model:

@@ -68,6 +68,9 @@ class OccupancyForecaster(L.LightningModule):
         extrap_start: first frame predicted recursively (5 in stage 2), or None for teacher forcing.
         alpha: weight of the full-eOGM loss term (10 in the paper).
         masked_weight: optional masked-loss weight for networks without a dynamic output.
+        dynamic_cells: None (the paper's plain sum), or the number of cells the dynamic term's
+            spatial sum is rescaled to (:func:`dpocc.losses.forecast_loss`); None also for
+            checkpoints made before the setting existed.
         train_fusion_normalized: normalize the double prong's fusion in training (paper: False).
         eval_fusion_normalized: normalize it for validation and test (paper: True).
         optimizer: a partial optimizer config (``_target_``, ``_partial_: true``, its arguments
@@ -92,6 +95,7 @@ class OccupancyForecaster(L.LightningModule):
         optimizer: Mapping[str, Any] | DictConfig | None = None,
         scheduler: Mapping[str, Any] | DictConfig | None = None,
         figure_every_n_epochs: int = 0,
+        dynamic_cells: int | None = None,
     ) -> None:
         super().__init__()
         optimizer = _container(optimizer)
@@ -121,6 +125,7 @@ class OccupancyForecaster(L.LightningModule):
         self.horizon = self.sequence_length - self.first_target
         self.alpha = float(alpha)
         self.masked_weight = float(masked_weight)
+        self.dynamic_cells = None if dynamic_cells is None else int(dynamic_cells)
         self.optimizer_config = optimizer
         self.scheduler_config = scheduler
         self.train_fusion_normalized = bool(train_fusion_normalized)
@@ -190,6 +195,7 @@ class OccupancyForecaster(L.LightningModule):
             dyn,
             alpha=self.alpha,
             masked_weight=self.masked_weight,
+            dynamic_cells=self.dynamic_cells,
         )
         logs = {"loss": terms.total, "loss_full": terms.full}
         if terms.dynamic is not None:

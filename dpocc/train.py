@@ -120,6 +120,12 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
     alpha = cfg.loss.alpha
     if not isinstance(alpha, int | float) or alpha < 0 or not math.isfinite(alpha):
         raise ConfigError(f"loss.alpha must be a finite number >= 0, got {alpha!r}")
+    cells = cfg.loss.get("dynamic_cells")
+    if cells is not None and (isinstance(cells, bool) or not isinstance(cells, int) or cells < 1):
+        raise ConfigError(
+            f"loss.dynamic_cells must be null or an integer >= 1 (16384: the paper's 128 x 128), "
+            f"got {cells!r}"
+        )
     seq = cfg.stage.sequence_length
     if not isinstance(seq, int) or seq < 2:
         raise ConfigError(f"stage.sequence_length must be an integer >= 2, got {seq!r}")

@@ -49,3 +49,20 @@ def test_bad_inputs_are_named():
         forecast_loss(_batch(TARGET), MASK[None], _batch(PRED), None)
     with pytest.raises(ValueError, match="alpha must be >= 0"):
         forecast_loss(_batch(TARGET), MASK[None, None], _batch(PRED), None, alpha=-1)
+
+
+def test_dynamic_cells_rescales_the_dynamic_sum_to_that_many_cells():
+    """On a 2 x 2 grid a dynamic error of 0.5 in one cell and channel sums to 0.5 (per channel
+    mean 0.25); rescaled to 16 cells it weighs 16 / 4 = 4 times as much."""
+    target = torch.zeros(1, 1, 2, 2, 2)
+    target[0, 0, 0, 0, 0] = 0.5
+    mask = torch.zeros(1, 1, 2, 2)
+    mask[0, 0, 0, 0] = 1
+    zeros = torch.zeros_like(target)
+    plain = forecast_loss(target, mask, zeros, zeros, alpha=0.0)
+    scaled = forecast_loss(target, mask, zeros, zeros, alpha=0.0, dynamic_cells=16)
+    assert float(plain.dynamic) == pytest.approx(0.25)
+    assert float(scaled.dynamic) == pytest.approx(1.0)
+    assert float(scaled.total) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="dynamic_cells"):
+        forecast_loss(target, mask, zeros, zeros, dynamic_cells=0)

@@ -17,8 +17,6 @@ data:
   samples_per_epoch: 128   # 32 steps per epoch
   val_limit: null    # all 54 validation windows (generated 1 s apart)
   num_workers: 0
-model:
-  checkpoint: false  # memory is no concern at this size, and recomputing costs ~40 %
 trainer:
   log_every_n_steps: 8
   num_sanity_val_steps: 0

@@ -14,8 +14,6 @@ data:
   samples_per_epoch: 120
   val_limit: 16      # the first 16 validation windows
   num_workers: 0
-model:
-  checkpoint: false  # at the demo's size memory is no concern, and recomputing costs ~40 %
 trainer:
   log_every_n_steps: 4
   num_sanity_val_steps: 0

@@ -9,6 +9,7 @@ sequence_length: ${stage.sequence_length}
 extrap_start: ${stage.extrap_start}
 alpha: ${loss.alpha}
 masked_weight: ${loss.masked_weight}
+dynamic_cells: ${loss.dynamic_cells}
 train_fusion_normalized: ${loss.train_fusion_normalized}
 eval_fusion_normalized: ${loss.eval_fusion_normalized}
 figure_every_n_epochs: ${figure_every_n_epochs}
