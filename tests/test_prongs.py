@@ -10,7 +10,7 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from dpocc.models import Prediction
-from dpocc.prongs import ProngDiagnostics, prong_grad_norms
+from dpocc.prongs import ProngDiagnostics, main, prong_grad_norms
 from dpocc.train import train
 from tests.test_train import _cfg
 
@@ -85,3 +85,16 @@ def test_a_double_prong_run_logs_its_prong_signals(toy_dataset, tmp_path):
     for f in (tmp_path / "tb").rglob("events.out.tfevents.*"):  # the fit's and the test's
         tags |= set(EventAccumulator(str(f)).Reload().Tags()["scalars"])
     assert {"val/prongs/dynamic_error", "train/prongs/grad_norm_dynamic"} <= tags
+    # the picture of one window's prongs, from the command line
+    main([str(tmp_path), "--out", str(tmp_path / "prongs.png"), "--split", "val"])
+    from PIL import Image
+
+    width, height = Image.open(tmp_path / "prongs.png").size
+    assert height > width / 2  # six rows (inputs, truth, 4 predictions) of four columns
+
+
+def test_the_prong_figure_refuses_a_network_without_prongs(toy_dataset, tmp_path, capsys):
+    train(_cfg(tmp_path, toy_dataset, "prednet"))
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--out", str(tmp_path / "x.png")])
+    assert "has no prongs" in capsys.readouterr().err
