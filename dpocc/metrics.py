@@ -32,6 +32,7 @@ import torch
 from torchmetrics import Metric
 
 from dpocc import evidential
+from dpocc.threads import work_threads
 
 __all__ = [
     "CLASS_NAMES",
@@ -80,11 +81,21 @@ def _index(bad: torch.Tensor) -> list[int]:
     return [int(i) for i in torch.nonzero(bad, as_tuple=False)[0].tolist()]
 
 
-def _in_unit_interval(x: torch.Tensor) -> bool:
-    """True when every value of ``x`` is in [0, 1] (one fused min/max pass; NaN fails)."""
+def _unit_interval(x: torch.Tensor) -> bool:
+    """True when every value of ``x`` is in [0, 1] (one fused min/max pass; NaN fails); at the
+    caller's thread count."""
     if x.numel() == 0:
         return True
     lo, hi = torch.aminmax(x.detach())
+    return bool(lo >= 0) and bool(hi <= 1)
+
+
+def _in_unit_interval(x: torch.Tensor) -> bool:
+    """:func:`_unit_interval` as a timed step of its own thread tuner (kind ``range_check``)."""
+    if x.numel() == 0:
+        return True
+    with work_threads("range_check", x.device) as steps, steps.step(x.numel()):
+        lo, hi = torch.aminmax(x.detach())
     return bool(lo >= 0) and bool(hi <= 1)
 
 
@@ -152,7 +163,9 @@ def _squared_error_sum(
     """Sum over (H, W) of ``(target - pred)^2``, only over ``mask`` when given; float64.
 
     The difference is taken in the inputs' precision (relative error below 1e-7 for float32)
-    and the squares are summed in float64.
+    and the squares are summed in float64, along W, then along H: one sum over both dims of a
+    single large float32 grid splits its cells among the threads, so its last bit depended on
+    the thread count; the two sums give the same bits at any count (tested).
     """
     if target.dtype not in (torch.float32, torch.float64):
         target, pred = target.float(), pred.float()  # exact for float16 / bfloat16
@@ -160,25 +173,29 @@ def _squared_error_sum(
     if mask is not None:
         d.masked_fill_(~mask, 0.0)
     d.square_()
-    return d.sum(dim=(-2, -1), dtype=torch.float64)
+    return d.sum(dim=-1, dtype=torch.float64).sum(dim=-1)
 
 
+# Each squared-error metric is one timed step of its own work_threads kind (its cells the work).
 def _mse_values(target: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
     h, w = target.shape[-2:]
-    return _squared_error_sum(target, pred) / (h * w)
+    with work_threads("mse", target.device) as steps, steps.step(target.numel()):
+        return _squared_error_sum(target, pred) / (h * w)
 
 
 def _dynamic_mse_values(target: torch.Tensor, pred: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
     h, w = target.shape[-2:]
-    return _squared_error_sum(target, pred, m) / (h * w)
+    with work_threads("dynamic_mse", target.device) as steps, steps.step(target.numel()):
+        return _squared_error_sum(target, pred, m) / (h * w)
 
 
 def _dynamic_cell_mse_values(
     target: torch.Tensor, pred: torch.Tensor, m: torch.Tensor
 ) -> torch.Tensor:
-    total = _squared_error_sum(target, pred, m)
-    count = torch.count_nonzero(m, dim=(-2, -1)).to(torch.float64)
-    return torch.where(count > 0, total / count.clamp_min(1.0), math.nan)
+    with work_threads("dynamic_cell_mse", target.device) as steps, steps.step(target.numel()):
+        total = _squared_error_sum(target, pred, m)
+        count = torch.count_nonzero(m, dim=(-2, -1)).to(torch.float64)
+        return torch.where(count > 0, total / count.clamp_min(1.0), math.nan)
 
 
 def occupancy_mse(target: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
@@ -480,15 +497,19 @@ def _is_terms(
         pieces = -(-n // chunk)
         size = -(-n // pieces)  # near-equal chunks: at most two workspace sizes
         spaces: dict[int, _ISWorkspace] = {}
-        for start in range(0, n, size):
-            stop = min(n, start + size)
-            tc, pc = t[start:stop], p[start:stop]
-            if check_values and not (_in_unit_interval(tc) and _in_unit_interval(pc)):
-                _check_pair(target, pred)  # raises, naming the first bad element
-            ws = spaces.get(stop - start)
-            if ws is None:
-                ws = spaces[stop - start] = _ISWorkspace(stop - start, h, w, t.device)
-            terms[start:stop] = ws.run(tc, pc, occ_thr, free_thr)
+        # Each chunk is one timed step (its cells the work) of the kind's thread tuner: on a
+        # busy CPU the many small in-place scans run several times faster on one thread.
+        with work_threads("image_similarity", t.device) as steps:
+            for start in range(0, n, size):
+                stop = min(n, start + size)
+                tc, pc = t[start:stop], p[start:stop]
+                ws = spaces.get(stop - start)
+                if ws is None:
+                    ws = spaces[stop - start] = _ISWorkspace(stop - start, h, w, t.device)
+                with steps.step((stop - start) * h * w):
+                    if check_values and not (_unit_interval(tc) and _unit_interval(pc)):
+                        _check_pair(target, pred)  # raises, naming the first bad element
+                    terms[start:stop] = ws.run(tc, pc, occ_thr, free_thr)
     return terms.reshape(*lead, 3)
 
 
@@ -751,9 +772,11 @@ def score_batch(
         predicted_masses: ``(B, K, 2, H, W)`` predicted masses.
         metrics: the metrics of ``K`` steps.
     """
-    p_true = evidential.pignistic(target_masses.float()).clamp(0.0, 1.0)
-    p_pred = evidential.pignistic(predicted_masses.float()).clamp(0.0, 1.0)
-    mask = mask.float()
+    with work_threads("pignistic", target_masses.device) as steps:
+        with steps.step(target_masses.numel() + predicted_masses.numel()):
+            p_true = evidential.pignistic(target_masses.float()).clamp(0.0, 1.0)
+            p_pred = evidential.pignistic(predicted_masses.float()).clamp(0.0, 1.0)
+            mask = mask.float()
     metrics["mse"].update(p_true, p_pred)
     metrics["dynamic_mse"].update(p_true, p_pred, mask)
     metrics["dynamic_cell_mse"].update(p_true, p_pred, mask)

@@ -16,19 +16,38 @@ CPU (``threads: auto`` in ``dpocc/conf/train.yaml``).
 
 The thread count changes how some reductions are split, so results of ``auto`` runs can differ
 from run to run in the last bits; a fixed ``threads: N`` makes a CPU run bit-reproducible.
+
+Outside the training step. The evaluation metrics (``dpocc.metrics``) are the same kind of work,
+many small operations, and run in validation, in ``dpocc.evaluate`` and in scripts, where no
+training step is timed. :func:`work_threads` gives each such code path (a ``kind``) a tuner of its
+own, timed per unit of its work (a chunk of grid pairs, one call), that chooses among 1 and the
+caller's thread count, never more; the caller's count is restored when the block ends. A caller
+that fixed one thread therefore keeps one thread. :func:`set_work_thread_policy` turns it off
+(``"inherit"``: run at the caller's count, as before) for benchmarks.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import lightning as L
 import torch
 
-__all__ = ["ThreadTuner", "ThreadTunerCallback", "available_cpus", "configure_threads"]
+__all__ = [
+    "ThreadTuner",
+    "ThreadTunerCallback",
+    "WorkSteps",
+    "available_cpus",
+    "configure_threads",
+    "reset_work_tuners",
+    "set_work_thread_policy",
+    "work_thread_policy",
+    "work_threads",
+]
 
 
 def available_cpus() -> int:
@@ -129,11 +148,16 @@ class ThreadTuner:
         """Mark the start of a training step."""
         self._t0 = time.perf_counter()
 
-    def step_ended(self) -> None:
-        """Mark its end: record the time and decide the thread count of the next step."""
+    def step_ended(self, work: float = 1.0) -> None:
+        """Mark its end: record the time and decide the thread count of the next step.
+
+        Args:
+            work: the size of this step's work (any unit, e.g. grid cells), > 0; the tuner
+                compares seconds per unit of work, so steps of different sizes compare.
+        """
         if self._t0 is None:
             return
-        dt = time.perf_counter() - self._t0
+        dt = (time.perf_counter() - self._t0) / max(work, 1e-30)
         self._t0 = None
         self._step += 1
         if self._queue:  # in a trial
@@ -196,3 +220,86 @@ class ThreadTunerCallback(L.Callback):
         if self.tuner is not None:
             self.tuner.step_ended()
             pl_module.log("threads", float(self.tuner.threads), on_step=True, on_epoch=False)
+
+
+# ------------------------------------------------------------ small-op work outside training
+
+_WORK_POLICIES = ("auto", "inherit")
+_work_policy = "auto"
+_work_tuners: dict[tuple[str, int], ThreadTuner] = {}
+
+
+def set_work_thread_policy(policy: str) -> None:
+    """``"auto"`` (default): :func:`work_threads` tunes; ``"inherit"``: it runs every block at
+    the caller's thread count (the behaviour before it existed; for benchmarks)."""
+    global _work_policy
+    if policy not in _WORK_POLICIES:
+        raise ValueError(f"work thread policy must be one of {_WORK_POLICIES}, got {policy!r}")
+    _work_policy = policy
+
+
+def work_thread_policy() -> str:
+    """The policy :func:`set_work_thread_policy` set."""
+    return _work_policy
+
+
+def reset_work_tuners() -> None:
+    """Forget what every :func:`work_threads` tuner measured (tests, benchmarks)."""
+    _work_tuners.clear()
+
+
+class WorkSteps:
+    """The steps of one :func:`work_threads` block; ``tuner`` is None where nothing is tuned."""
+
+    def __init__(self, tuner: ThreadTuner | None) -> None:
+        self.tuner = tuner
+
+    @contextlib.contextmanager
+    def step(self, work: float = 1.0) -> Iterator[None]:
+        """Time one unit of the block's work of size ``work`` (e.g. cells); a step that raises
+        is not recorded."""
+        if self.tuner is None:
+            yield
+            return
+        self.tuner.step_started()
+        yield
+        self.tuner.step_ended(work)
+
+
+@contextlib.contextmanager
+def work_threads(kind: str, device: torch.device | str | None = None) -> Iterator[WorkSteps]:
+    """Run a block of small CPU operations at a thread count measured for its ``kind``.
+
+    Inside the block torch uses the choice of the ``kind``'s :class:`ThreadTuner`, whose
+    candidates are 1 and the caller's thread count ``n`` (and ``n // 2`` for ``n > 2``): never
+    more threads than the caller set. Mark each unit of work with ``steps.step(work)``; the
+    tuner times them and may change the count between two steps. The caller's count is
+    restored when the block ends, also on an exception. Nothing is tuned (the block runs at the
+    caller's count) on a device other than the CPU, with one thread, or under the ``"inherit"``
+    policy.
+
+    Only the speed depends on it when the block's results do not depend on the thread count
+    (``dpocc.metrics`` tests this for its code paths).
+
+    Args:
+        kind: names the code path; each kind (and caller's count) has its own tuner.
+        device: where the block's tensors live; None for the CPU.
+
+    Yields:
+        :class:`WorkSteps`.
+    """
+    ceiling = torch.get_num_threads()
+    cpu = device is None or torch.device(device).type == "cpu"
+    if not cpu or ceiling <= 1 or _work_policy == "inherit":
+        yield WorkSteps(None)
+        return
+    key = (kind, ceiling)
+    tuner = _work_tuners.get(key)
+    if tuner is None:
+        cands = sorted({1, max(1, ceiling // 2), ceiling})
+        tuner = _work_tuners[key] = ThreadTuner(candidates=cands)
+    try:
+        torch.set_num_threads(tuner.threads)
+        yield WorkSteps(tuner)
+    finally:
+        torch.set_num_threads(ceiling)

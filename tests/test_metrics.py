@@ -550,3 +550,91 @@ def test_window_se_is_the_sampling_error_of_the_windows_mean_over_steps():
     cells.update(target, pred, mask)
     means = np.array([0.14 / 3, 0.04, 0.25 / 3])  # window 1 averages its two other steps: 0.04
     assert float(cells.compute()["window_se"]) == pytest.approx(means.std(ddof=1) / np.sqrt(3))
+
+
+# ------------------------------------------------------- thread counts (dpocc.threads)
+
+
+@pytest.fixture
+def two_threads():
+    """torch at 2 threads, fresh metric tuners, the auto policy; all restored after."""
+    from dpocc import threads as T
+
+    n, policy = torch.get_num_threads(), T.work_thread_policy()
+    T.reset_work_tuners()
+    T.set_work_thread_policy("auto")
+    torch.set_num_threads(2)
+    yield T
+    T.reset_work_tuners()
+    T.set_work_thread_policy(policy)
+    torch.set_num_threads(n)
+
+
+def _all_metric_values(t, p, m):
+    metric_set = M.metric_set(t.shape[1]) if t.ndim == 4 else None
+    out = [
+        M.occupancy_mse(t, p),
+        M.dynamic_mse(t, p, m),
+        M.dynamic_cell_mse(t, p, m),
+        *M.image_similarity(t, p, return_terms=True),
+    ]
+    if metric_set is not None:
+        M.score_batch(torch.stack([t, 1 - t], 2), m, torch.stack([p, 1 - p], 2), metric_set)
+        out += [torch.tensor(r["per_step"]) for r in M.metric_results(metric_set).values()]
+    return out
+
+
+@pytest.mark.parametrize("shape", [(1, 512, 512), (2, 3, 64, 48), (1, 2, 300, 301)])
+def test_metric_results_do_not_depend_on_the_thread_count(two_threads, shape):
+    # A single large float32 grid used to be summed over (H, W) at once, which splits its
+    # cells among the threads: its MSE differed in the last bit between 1 and 2 threads.
+    g = torch.Generator().manual_seed(0)  # seed 0: the (1, 512, 512) case failed before
+    t, p = torch.rand(shape, generator=g), torch.rand(shape, generator=g)
+    m = torch.rand(shape, generator=g) < 0.3
+    runs = {}
+    for policy, n in (("inherit", 1), ("inherit", 2), ("auto", 2)):
+        two_threads.set_work_thread_policy(policy)
+        torch.set_num_threads(n)
+        runs[policy, n] = [_all_metric_values(t, p, m) for _ in range(3)]  # auto: trials too
+    ref = runs["inherit", 1][0]
+    for values in runs.values():
+        for call in values:
+            for a, b in zip(ref, call, strict=True):
+                assert torch.equal(a, b) or (torch.isnan(a) == torch.isnan(b)).all()
+                assert torch.equal(torch.nan_to_num(a), torch.nan_to_num(b))
+
+
+def test_metric_calls_restore_the_thread_count(two_threads):
+    t, p, m = torch.rand(4, 3, 32, 32), torch.rand(4, 3, 32, 32), torch.rand(4, 3, 32, 32) < 0.5
+    for _ in range(6):  # through a tuner trial: some calls run at 1 thread inside
+        _all_metric_values(t, p, m)
+        assert torch.get_num_threads() == 2
+    bad = p.clone()
+    bad[3, 2, 5, 7] = float("nan")
+    with pytest.raises(ValueError, match="finite"):
+        M.image_similarity(t, bad, chunk=1)  # raises inside a timed chunk
+    assert torch.get_num_threads() == 2
+    kinds = {kind for kind, _ in two_threads._work_tuners}
+    assert {"mse", "dynamic_mse", "dynamic_cell_mse", "image_similarity", "pignistic"} <= kinds
+
+
+def test_image_similarity_times_each_chunk_and_never_exceeds_the_callers_count(
+    two_threads, monkeypatch
+):
+    t, p = torch.rand(7, 16, 16), torch.rand(7, 16, 16)
+    M.image_similarity(t, p, chunk=2)  # 4 chunks: 2, 2, 2, 1 pairs
+    tuner = two_threads._work_tuners["image_similarity", 2]
+    assert tuner.candidates == [1, 2] and tuner._step == 4
+    # one thread set by the caller (threads=1): the metrics keep it, nothing is tuned
+    seen = []
+    real = M._ISWorkspace.run
+    monkeypatch.setattr(
+        M._ISWorkspace,
+        "run",
+        lambda self, *a: seen.append(torch.get_num_threads()) or real(self, *a),
+    )
+    torch.set_num_threads(1)
+    two_threads.reset_work_tuners()
+    M.image_similarity(t, p, chunk=2)
+    assert seen == [1, 1, 1, 1] and not two_threads._work_tuners
+    assert torch.get_num_threads() == 1

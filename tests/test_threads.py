@@ -85,3 +85,38 @@ def test_train_config_refuses_a_bad_thread_count():
         cfg = compose("train", overrides=["threads=0", "data.root=/nonexistent", "run_dir=/tmp/x"])
     with pytest.raises(ConfigError, match="threads must be 'auto' or an integer >= 1, got 0"):
         validate_config(cfg)
+
+
+def test_step_times_are_compared_per_unit_of_work(monkeypatch):
+    # 2 threads take 0.6 s per unit, 1 thread 1 s; the trial's steps alternate small and large
+    # work, so only seconds per unit tell which count is faster.
+    now = [0.0]
+    monkeypatch.setattr(threads_mod.time, "perf_counter", lambda: now[0])
+    torch.set_num_threads(2)
+    tuner = ThreadTuner(candidates=(1, 2), trial_steps=2, interval=4)
+    for work in (1.0, 1.0, 10.0, 10.0):  # 1 thread on the small steps, 2 on the large ones
+        tuner.step_started()
+        now[0] += work * {1: 1.0, 2: 0.6}[torch.get_num_threads()]
+        tuner.step_ended(work)
+    assert tuner.history[0][1] == 2 and tuner.history[0][2] == pytest.approx({1: 1.0, 2: 0.6})
+
+
+def test_work_threads_tunes_cpu_blocks_only_and_restores_the_count():
+    threads_mod.reset_work_tuners()
+    torch.set_num_threads(2)
+    with threads_mod.work_threads("test-kind", "meta") as steps:  # not the CPU: untouched
+        assert steps.tuner is None and torch.get_num_threads() == 2
+    with pytest.raises(RuntimeError), threads_mod.work_threads("test-kind") as steps:
+        assert steps.tuner is not None and steps.tuner.candidates == [1, 2]
+        assert torch.get_num_threads() == 1  # the first trial starts with 1 thread
+        raise RuntimeError
+    assert torch.get_num_threads() == 2
+    threads_mod.set_work_thread_policy("inherit")
+    try:
+        with threads_mod.work_threads("test-kind") as steps:
+            assert steps.tuner is None and torch.get_num_threads() == 2
+    finally:
+        threads_mod.set_work_thread_policy("auto")
+        threads_mod.reset_work_tuners()
+    with pytest.raises(ValueError, match="policy"):
+        threads_mod.set_work_thread_policy("fast")
