@@ -16,7 +16,7 @@ PYTEST_ARGS ?=
 DATA ?= sim
 ROOT ?=
 
-.PHONY: help setup test test-all lint format demo paper bench clean
+.PHONY: help setup test test-all lint format demo paper bench gpu-check clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-10s %s\n", $$1, $$2}'
@@ -65,6 +65,9 @@ ifeq ($(DATA),waymo)
 else
 	$(PY) -m dpocc.pipeline paper
 endif
+
+gpu-check: setup ## on a GPU machine: CUDA tests, a step of each network, 2 min of training, make paper's time (< 8 min)
+	$(PY) benchmarks/gpu_check.py --out outputs/gpu_check
 
 bench: setup ## run every benchmark script
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -60,6 +60,7 @@ def evaluate_run(
     batch_size: int | None = None,
     accelerator: str = "auto",
     step_seconds: float = 0.1,
+    precision: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate one run; write and return its results.
 
@@ -72,7 +73,8 @@ def evaluate_run(
         batch_size: evaluation batch size; defaults to the run's.
         accelerator: Lightning accelerator (``auto``, ``cpu``, ``gpu``).
         step_seconds: time between frames (10 Hz: 0.1 s), for the CSV's time column.
-        limit: score only the first ``limit`` windows (a training run's ``data.val_limit``).
+        precision: Lightning precision of the evaluation, e.g. ``32-true``; None: the run's
+            ``trainer.precision`` on an accelerator, ``32-true`` on the CPU.
 
     Returns:
         ``{"run_dir", "checkpoint", "model", "parameters", "split", "extrap_start", metric: {...}}``
@@ -103,7 +105,8 @@ def evaluate_run(
         logger=False,
         enable_checkpointing=False,
         enable_model_summary=False,
-        precision=cfg.trainer.get("precision", "32-true") if accelerator != "cpu" else "32-true",
+        precision=precision
+        or (cfg.trainer.get("precision", "32-true") if accelerator != "cpu" else "32-true"),
     )
     if split == "test":
         trainer.test(module, datamodule=datamodule, verbose=False)
