@@ -533,6 +533,35 @@ def memory_table(args, out: list[str]) -> dict[str, Any]:
     return res
 
 
+def memory_fit(table: dict[str, Any], out: list[str]) -> dict[str, Any]:
+    """Fit ``bytes = fixed + per_cell * H * W`` (batch 1) through the two smallest grids of
+    each case and evaluate it at batch 16 on 128 x 128: ``fixed + 16 * per_cell * 128**2``.
+    ``fixed`` is what does not grow with the grid (autocast's bf16 copies of the weights)."""
+    fits: dict[str, Any] = {}
+    cases = sorted({k.rsplit("/grid=", 1)[0] for k in table})
+    for case in cases:
+        rows = sorted((v for k, v in table.items() if k.startswith(case + "/grid=")),
+                      key=lambda r: r["grid"])[:2]  # fmt: skip
+        if len(rows) < 2:
+            continue
+        a, b = rows
+        fit = {}
+        for what in ("saved", "peak"):
+            ya, yb = a[f"{what}_bytes_b1"], b[f"{what}_bytes_b1"]
+            per_cell = (yb - ya) / (b["grid"] ** 2 - a["grid"] ** 2)
+            fixed = ya - per_cell * a["grid"] ** 2
+            fit[what] = fixed + 16 * per_cell * 128**2
+        fit["state"] = a["state_bytes_128"]
+        fits[case] = fit
+        log(
+            f"memory-fit  {case:28s} batch 16 at 128x128: saved {fit['saved'] / 2**30:6.2f} GiB"
+            f"  peak {fit['peak'] / 2**30:6.2f} GiB  + weights, gradients, Adam "
+            f"{fit['state'] / 2**30:5.2f} GiB",
+            out,
+        )
+    return fits
+
+
 # -------------------------------------------------------------------------------- main
 
 
@@ -586,6 +615,7 @@ def main(argv: list[str] | None = None) -> int:
             "saved = bytes autograd saves (unique storages), peak = most tensor bytes alive at "
             "once, both scaled by batch and grid area to batch 16 at 128 x 128", out)  # fmt: skip
         record["memory"] = memory_table(args, out)
+        record["memory_fit"] = memory_fit(record["memory"], out)
         _write(args.out, record, out)
         return 0
     log(
