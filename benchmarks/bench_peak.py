@@ -12,7 +12,10 @@ stage 1) with the settings a run uses by default on this machine (``size=demo`` 
 48 grids, ``size=paper`` for 128; the precision ``trainer.precision: auto`` resolves to): its
 FLOPs (``torch.utils.flop_counter``: convolutions and matrix products, forward and backward),
 fastest step time, GFLOP/s and the fraction of the peak of its precision (the convolution
-peak). The machine is shared: every figure is the fastest of several repeats.
+peak), and the share of the step's time spent inside convolutions (forward and backward, from
+``torch.profiler``; profiling slows the small operations more, so the share is a lower bound):
+``1 / share`` bounds what fusing everything else could gain. The machine is shared: every figure
+is the fastest of several repeats.
 """
 
 from __future__ import annotations
@@ -78,6 +81,21 @@ def peaks(repeats: int) -> dict[str, float]:
     return out
 
 
+CONV_KERNELS = ("aten::mkldnn_convolution", "aten::convolution_backward", "aten::_slow_conv2d")
+
+
+def conv_share(step) -> float:
+    """Fraction of one step's self CPU time in convolution kernels (forward and backward)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    conv = sum(e.self_cpu_time_total for e in events if e.key.startswith(CONV_KERNELS))
+    return conv / total if total else float("nan")
+
+
 def step_flops(step) -> int:
     with FlopCounterMode(display=False) as counter:
         step()
@@ -106,7 +124,7 @@ def main() -> None:
     print()
     print(
         f"{'model':13s} {'grid':>5s} {'size':6s} {'precision':10s} {'GFLOP/step':>11s} "
-        f"{'s/step':>7s} {'GFLOP/s':>8s} {'of peak':>8s}"
+        f"{'s/step':>7s} {'GFLOP/s':>8s} {'of peak':>8s} {'in conv':>8s}"
     )
     for grid in sizes:
         size = "paper" if grid >= 128 else "demo"
@@ -116,9 +134,10 @@ def main() -> None:
             seconds = fastest(step, args.repeats if grid < 128 else 1)
             tag = "bf16" if precision.startswith("bf16") else "fp32"
             rate = flops / seconds / 1e9
+            share = conv_share(step)
             print(
                 f"{model:13s} {grid:5d} {size:6s} {precision:10s} {flops / 1e9:11.2f} "
-                f"{seconds:7.3f} {rate:8.1f} {rate / peak[f'conv {tag}']:8.1%}"
+                f"{seconds:7.3f} {rate:8.1f} {rate / peak[f'conv {tag}']:8.1%} {share:8.1%}"
             )
 
 

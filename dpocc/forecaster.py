@@ -29,7 +29,7 @@ from torch import nn
 from dpocc import evidential
 from dpocc.losses import forecast_loss
 from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch
-from dpocc.prongs import ProngDiagnostics, prong_grad_norms
+from dpocc.prong_signals import ProngDiagnostics, prong_grad_norms
 
 __all__ = ["OccupancyForecaster"]
 
@@ -136,7 +136,7 @@ class OccupancyForecaster(L.LightningModule):
         self.results: dict[str, dict[str, Any]] = {}
         self._train_sums: dict[str, tuple[float, int]] = {}  # loss name: (sum * batch, windows)
         self._figure_batch: dict[str, torch.Tensor] | None = None
-        # The double prong's per-prong signals (dpocc/prongs.py); None for other networks.
+        # The double prong's per-prong signals (dpocc/prong_signals.py); None for other networks.
         self.prongs = ProngDiagnostics() if getattr(self.net, "has_dynamic_output", False) else None
 
     def configure_evaluation(self, extrap_start: int | None) -> None:

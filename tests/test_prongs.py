@@ -10,7 +10,8 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from dpocc.models import Prediction
-from dpocc.prongs import ProngDiagnostics, main, prong_grad_norms
+from dpocc.prong_signals import ProngDiagnostics, prong_grad_norms
+from dpocc.prongs import main
 from dpocc.train import train
 from tests.test_train import _cfg
 
