@@ -12,6 +12,10 @@ cells (``M_d = 1`` in the target frame):
 * ``conflict``: the mean Dempster conflict ``K`` between the two prongs;
 * ``fused_p_occupied``: the mean pignistic p(O) of the normalized fusion, beside
   ``target_p_occupied``, the target's;
+* ``oracle_conflict`` and ``oracle_p_occupied``: the conflict and the fused p(O) had the dynamic
+  prong predicted the target's dynamic eOGM exactly (the static prong's prediction fused with
+  it): what Dempster's rule leaves of a perfect dynamic prong where the static prong predicts
+  the road ahead of a moving object as free;
 * ``loss_full`` and ``loss_dynamic``: the loss terms ``L_f`` and ``L_d``
   (:func:`dpocc.losses.forecast_loss`), window means.
 
@@ -26,7 +30,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from dpocc.evidential import pignistic, renormalize, split_static_dynamic
+from dpocc.evidential import combine, pignistic, renormalize, split_static_dynamic
 
 __all__ = ["PRONG_SIGNALS", "ProngDiagnostics", "prong_grad_norms"]
 
@@ -36,6 +40,8 @@ PRONG_SIGNALS = (
     "conflict",
     "fused_p_occupied",
     "target_p_occupied",
+    "oracle_conflict",
+    "oracle_p_occupied",
     "loss_full",
     "loss_dynamic",
 )
@@ -95,6 +101,9 @@ class ProngDiagnostics:
         add["conflict"] += on_dynamic(pred.conflict[:, s].float())
         add["fused_p_occupied"] += on_dynamic(pignistic(fused))
         add["target_p_occupied"] += on_dynamic(pignistic(target))
+        oracle, k = combine(pred.static[:, s].float(), dyn_target, return_conflict=True)
+        add["oracle_conflict"] += on_dynamic(k)
+        add["oracle_p_occupied"] += on_dynamic(pignistic(oracle))
         b = masses.shape[0]
         add["loss_full"] += float(losses["loss_full"]) * b
         add["loss_dynamic"] += float(losses["loss_dynamic"]) * b

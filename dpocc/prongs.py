@@ -1,18 +1,79 @@
-"""``python -m dpocc.prongs <run dir> --out prongs.png``: what each prong of a trained double prong
-predicts for one window (the static prong, the dynamic prong, their Dempster fusion, the target's
-dynamic part) at 0.1 / 0.5 / 1.0 / 1.5 s. The signals logged during training are in
-:mod:`dpocc.prong_signals`.
+"""What each prong of a trained double prong does, on a split of a dataset.
+
+    python -m dpocc.prongs <run dir> --out prongs.png   # one window, drawn
+    python -m dpocc.prongs <run dir> --signals          # the prong signals over the test split
+
+The picture shows one window's static-prong, dynamic-prong and fused (Dempster) predictions and
+the target's dynamic part at 0.1 / 0.5 / 1.0 / 1.5 s. ``--signals`` prints the signals that
+training logs on validation (:mod:`dpocc.prong_signals`), computed over the split with the
+paper's recursive protocol (5 inputs).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from dpocc.evidential import renormalize, split_static_dynamic
 
-__all__ = ["main", "prong_figure"]
+__all__ = ["main", "prong_figure", "run_prong_signals"]
+
+
+def _load(run_dir: Path, data_root: str | None, split: str) -> tuple[Any, Any]:
+    """The best checkpoint's LightningModule of a double-prong run, and the split's windows."""
+    from omegaconf import OmegaConf
+
+    from dpocc import rundir
+    from dpocc.errors import ConfigError
+    from dpocc.forecaster import OccupancyForecaster
+    from dpocc.shards import ShardDataset
+
+    cfg = OmegaConf.load(run_dir / rundir.CONFIG)
+    ckpt = rundir.find_checkpoint(run_dir, "best")
+    module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
+    if not getattr(module.net, "has_dynamic_output", False):
+        raise ConfigError(f"{run_dir}: a {type(module.net).__name__} run has no prongs to draw")
+    module.eval()
+    return module, ShardDataset(data_root or str(cfg.data.root), split)
+
+
+def run_prong_signals(
+    run_dir: str | Path,
+    *,
+    data_root: str | None = None,
+    split: str = "test",
+    extrap_start: int = 5,
+    batch_size: int = 8,
+) -> dict[str, float]:
+    """The prong signals (:class:`dpocc.prong_signals.ProngDiagnostics`) of a double-prong
+    run's best checkpoint over every window of ``split``, frames from ``extrap_start`` on
+    predicted recursively."""
+    from dpocc.losses import forecast_loss
+    from dpocc.prong_signals import ProngDiagnostics
+
+    module, ds = _load(Path(run_dir), data_root, split)
+    signals = ProngDiagnostics()
+    with torch.no_grad():
+        for start in range(0, len(ds), batch_size):
+            items = [ds[i] for i in range(start, min(start + batch_size, len(ds)))]
+            masses = torch.stack([it["masses"] for it in items])
+            mask = torch.stack([it["mask"] for it in items])
+            pred = module.net(masses, mask, extrap_start=extrap_start)
+            s = slice(extrap_start, None)
+            terms = forecast_loss(
+                masses[:, s],
+                mask[:, s],
+                pred.masses[:, s],
+                pred.dynamic[:, s],
+                alpha=module.alpha,
+                dynamic_cells=module.dynamic_cells,
+            )
+            losses = {"loss_full": terms.full, "loss_dynamic": terms.dynamic}
+            signals.update(masses, mask, pred, extrap_start, extrap_start, losses)
+    return signals.compute()
 
 
 def prong_figure(
@@ -39,26 +100,13 @@ def prong_figure(
     Returns:
         The window index drawn.
     """
-    from omegaconf import OmegaConf
-
-    from dpocc import rundir
-    from dpocc.errors import ConfigError
-    from dpocc.forecaster import OccupancyForecaster
-    from dpocc.shards import ShardDataset
     from dpocc.viz import figure3
 
-    run_dir = Path(run_dir)
-    cfg = OmegaConf.load(run_dir / rundir.CONFIG)
-    ckpt = rundir.find_checkpoint(run_dir, "best")
-    module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
-    if not getattr(module.net, "has_dynamic_output", False):
-        raise ConfigError(f"{run_dir}: a {type(module.net).__name__} run has no prongs to draw")
-    ds = ShardDataset(data_root or str(cfg.data.root), split)
+    module, ds = _load(Path(run_dir), data_root, split)
     if index is None:
         counts = [float(ds[i]["mask"][extrap_start:].sum()) for i in range(len(ds))]
         index = max(range(len(ds)), key=counts.__getitem__)
     item = ds[index]
-    module.eval()
     with torch.no_grad():
         pred = module.net(item["masses"][None], item["mask"][None], extrap_start=extrap_start)
     s = slice(extrap_start, None)
@@ -90,16 +138,23 @@ def main(argv: list[str] | None = None) -> None:
         description="Draw a double-prong run's static, dynamic and fused predictions of a window.",
     )
     p.add_argument("run_dir", help="a double-prong training run directory")
-    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--out", help="PNG to write: one window's predictions")
+    p.add_argument("--signals", action="store_true", help="print the signals over the split")
     p.add_argument("--data-root", help="dataset directory (default: the run's data.root)")
     p.add_argument("--index", type=int, help="window (default: the most dynamic cells)")
     p.add_argument("--split", default="test", choices=["test", "val"])
     args = p.parse_args(argv)
+    if not args.out and not args.signals:
+        p.error("nothing to do: give --out PNG and/or --signals")
     with one_line_errors("dpocc.prongs"):
-        index = prong_figure(
-            args.run_dir, args.out, data_root=args.data_root, index=args.index, split=args.split
-        )
-        print(f"{args.out}: window {index} of the {args.split} split")
+        if args.signals:
+            signals = run_prong_signals(args.run_dir, data_root=args.data_root, split=args.split)
+            print(json.dumps(signals, indent=1))
+        if args.out:
+            index = prong_figure(
+                args.run_dir, args.out, data_root=args.data_root, index=args.index, split=args.split
+            )
+            print(f"{args.out}: window {index} of the {args.split} split")
 
 
 if __name__ == "__main__":

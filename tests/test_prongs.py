@@ -11,7 +11,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from dpocc.models import Prediction
 from dpocc.prong_signals import ProngDiagnostics, prong_grad_norms
-from dpocc.prongs import main
+from dpocc.prongs import main, run_prong_signals
 from dpocc.train import train
 from tests.test_train import _cfg
 
@@ -29,9 +29,9 @@ def _window():
     conflict = torch.full((1, 3, 1, 2), 0.25)
     fused = torch.zeros_like(masses)
     fused[0, :, 0, 0, 1] = 0.3  # unnormalized: 0.3 / (1 - 0.25) = 0.4 normalized
-    pred = Prediction(
-        masses=fused, static=torch.zeros_like(masses), dynamic=dynamic, conflict=conflict
-    )
+    static = torch.zeros_like(masses)
+    static[0, 2, 1, 0, 1] = 0.9  # frame 2: the static prong says free where the object is
+    pred = Prediction(masses=fused, static=static, dynamic=dynamic, conflict=conflict)
     losses = {"loss_full": torch.tensor(0.1), "loss_dynamic": torch.tensor(2.0)}
     return masses, mask, pred, losses
 
@@ -51,6 +51,12 @@ def test_signals_on_a_hand_computed_window():
     assert out["fused_p_occupied"] == pytest.approx(0.7)
     assert out["target_p_occupied"] == pytest.approx((0.9 + 0.8) / 2)
     assert out["loss_full"] == pytest.approx(0.1) and out["loss_dynamic"] == pytest.approx(2.0)
+    # a perfect dynamic prong: frame 1 fuses with a vacuous static prong (K = 0, p(O) =
+    # 0.8 + 0.1); frame 2 with m(F) = 0.9: K = 0.9 * 0.6 = 0.54, m(O) = 0.1 * 0.6 / 0.46,
+    # m(F) = 0.9 * 0.4 / 0.46
+    assert out["oracle_conflict"] == pytest.approx(0.54 / 2)
+    frame2 = 0.5 * 0.06 / 0.46 + 0.5 * (1 - 0.36 / 0.46)
+    assert out["oracle_p_occupied"] == pytest.approx((0.9 + frame2) / 2)
     # extrapolating from frame 1: persistence of frame 0 (0.2) for frames 1 and 2
     d = ProngDiagnostics()
     d.update(masses, mask, pred, first_target=1, extrap_start=1, losses=losses)
@@ -88,6 +94,8 @@ def test_a_double_prong_run_logs_its_prong_signals(toy_dataset, tmp_path):
     assert {"val/prongs/dynamic_error", "train/prongs/grad_norm_dynamic"} <= tags
     # the picture of one window's prongs, from the command line
     main([str(tmp_path), "--out", str(tmp_path / "prongs.png"), "--split", "val"])
+    signals = run_prong_signals(tmp_path, split="val", extrap_start=3)
+    assert signals["dynamic_cells"] > 0 and 0 <= signals["oracle_p_occupied"] <= 1
     from PIL import Image
 
     width, height = Image.open(tmp_path / "prongs.png").size

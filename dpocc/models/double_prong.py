@@ -46,6 +46,9 @@ class DoubleProng(Forecaster):
         channels_last, return_errors, checkpoint, output: passed to both prongs (see
             :class:`PredNet`). With the default residual head each prong starts by repeating
             its own latest input, so the untrained fusion is persistence of the full eOGM.
+        dynamic_output: the dynamic prong's output head when it differs from ``output``
+            (None: ``output``), to compare the heads on the dynamic prong alone
+            (docs/double_prong.md, "Output head").
 
     Attributes:
         static_prong, dynamic_prong: the two :class:`PredNet` s.
@@ -69,6 +72,7 @@ class DoubleProng(Forecaster):
         return_errors: bool = True,
         checkpoint: bool = False,
         output: str = "residual",
+        dynamic_output: str | None = None,
     ) -> None:
         super().__init__()
         common = {
@@ -81,6 +85,8 @@ class DoubleProng(Forecaster):
         self.static_prong = PredNet(
             static_stack_sizes, static_r_stack_sizes, static_dilation, **common
         )
+        if dynamic_output is not None:
+            common["output"] = dynamic_output
         self.dynamic_prong = PredNet(
             dynamic_stack_sizes, dynamic_r_stack_sizes, dynamic_dilation, **common
         )

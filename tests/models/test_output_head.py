@@ -98,3 +98,13 @@ def test_unknown_output_head_is_refused(name):
         ValueError, match=r"output must be one of \['residual', 'paper'\], got 'relu'"
     ):
         _small(name, output="relu")
+
+
+def test_the_dynamic_prong_can_have_its_own_head():
+    from dpocc.models import DoubleProng
+
+    net = DoubleProng(static_stack_sizes=[2, 4], dynamic_stack_sizes=[2, 4], dynamic_output="paper")
+    assert net.static_prong.output == "residual" and net.dynamic_prong.output == "paper"
+    assert DoubleProng(
+        static_stack_sizes=[2, 4], dynamic_stack_sizes=[2, 4]
+    ).dynamic_prong.output == ("residual")

@@ -18,3 +18,5 @@ checkpoint: false                 # execution only: per-step activation checkpoi
 # persistence, never stuck at zero gradient; paper is the authors' relu/clip projection of the raw
 # output, kept for comparison (docs/models.md, "Output head").
 output: residual
+# The dynamic prong's own head, when it should differ from output (null: output's).
+dynamic_output: null
