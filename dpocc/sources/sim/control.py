@@ -17,9 +17,19 @@ import numpy as np
 
 from dpocc.sources.sim.agents import DT, Agent
 from dpocc.sources.sim.config import AgentsConfig, EgoConfig
+from dpocc.sources.sim.geometry import PolylineTable
 from dpocc.sources.sim.reservations import next_event, try_grant
+from dpocc.sources.sim.routes import route_table
 
-__all__ = ["K_PROBES", "Perception", "acceleration", "desired_speed", "perceive"]
+__all__ = [
+    "K_PROBES",
+    "Perception",
+    "RouteAhead",
+    "acceleration",
+    "desired_speed",
+    "look_ahead",
+    "perceive",
+]
 
 K_PROBES = 32
 """Points probed along each agent's path for obstacles."""
@@ -37,9 +47,11 @@ class Perception(NamedTuple):
     lead_speed: np.ndarray
 
 
-def perceive(agents: list[Agent]) -> Perception:
+def perceive(agents: list[Agent], table: PolylineTable | None = None) -> Perception:
     """The nearest corridor obstacle of every agent among ``agents`` (static agents and walkers
-    are obstacles too; only agents with a route look)."""
+    are obstacles too; only agents with a route look). ``table`` is
+    :func:`~dpocc.sources.sim.routes.route_table` of the routes of the agents that have one,
+    in their order (made here when not given)."""
     n = len(agents)
     cx = np.empty(n)
     cy = np.empty(n)
@@ -49,25 +61,31 @@ def perceive(agents: list[Agent]) -> Perception:
     reach = np.zeros(n)
     probes = np.zeros((n, K_PROBES, 2))
     offs = np.zeros((n, K_PROBES))
-    has_route = np.zeros(n, dtype=bool)
+    has_route = np.array([a.route is not None for a in agents], dtype=bool)
     for i, a in enumerate(agents):
         if a.route is None:
             cx[i], cy[i], hd[i] = a.static_pose
-            continue
-        x, y, h = a.route.pose(a.s)
-        cx[i], cy[i], hd[i] = x, y, h
-        if a.cls == "pedestrian":
-            d = 3.0
-        else:
-            d = min(60.0, max(15.0, a.v * a.v / (2 * a.kin.b_comf) + a.v * 2.5 + 10.0))
-        front = a.s + a.hl - a.hw
-        o = np.linspace(0.0, d, K_PROBES)
-        sp = np.minimum(front + o, a.route.length)
-        px, py, _ = a.route.pose(sp)
-        probes[i, :, 0], probes[i, :, 1] = px, py
-        offs[i] = o
-        reach[i] = d
-        has_route[i] = True
+    routed = [a for a in agents if a.route is not None]
+    if routed:
+        if table is None:
+            table = route_table([a.route for a in routed])
+        ir = np.nonzero(has_route)[0]
+        rows = np.arange(len(routed))
+        cx[ir], cy[ir], hd[ir] = table.interp(rows, [a.s for a in routed], "x", "y", "h")
+        d = np.array(
+            [
+                3.0
+                if a.cls == "pedestrian"
+                else min(60.0, max(15.0, a.v * a.v / (2 * a.kin.b_comf) + a.v * 2.5 + 10.0))
+                for a in routed
+            ]
+        )
+        front = np.array([a.s + a.hl - a.hw for a in routed])
+        o = np.linspace(0.0, d, K_PROBES, axis=1)  # (routed, K_PROBES) m ahead of the front
+        sp = np.minimum(front[:, None] + o, np.array([a.route.length for a in routed])[:, None])
+        probes[ir, :, 0], probes[ir, :, 1] = table.interp(rows[:, None], sp, "x", "y")
+        offs[ir] = o
+        reach[ir] = d
     gap = np.full(n, np.inf)
     lead_v = np.zeros(n)
     if n < 2:
@@ -104,18 +122,50 @@ def perceive(agents: list[Agent]) -> Perception:
     return Perception(gap, lead_v)
 
 
-def desired_speed(ag: Agent, t: float, ego: EgoConfig) -> float:
+class RouteAhead(NamedTuple):
+    """What each agent's route holds for it now, ``(n,)`` arrays over the agents with a route.
+
+    Attributes:
+        street_limit: the street's speed limit where the agent is (``Route.vstreet``), m/s.
+        curve_accel: the largest acceleration that respects the curve speed limit ahead
+            (``Route.vlim``, looked ahead with the comfortable deceleration) and within the
+            next step, m/s^2 (inf: no limit binds).
+    """
+
+    street_limit: np.ndarray
+    curve_accel: np.ndarray
+
+
+def look_ahead(agents: list[Agent], table: PolylineTable) -> RouteAhead:
+    """:class:`RouteAhead` of ``agents`` (all with a route); ``table`` is
+    :func:`~dpocc.sources.sim.routes.route_table` of their routes, in their order."""
+    rows = np.arange(len(agents))
+    s = np.array([a.s for a in agents])
+    v = np.array([a.v for a in agents])
+    (street,) = table.interp(rows, s, "vstreet")
+    d_look = np.array([max(a.v * a.v / (2 * a.kin.b_comf) + 5.0, 3.0) for a in agents])
+    o = np.linspace(0.0, d_look, 16, axis=1)  # (n, 16) m ahead
+    length = np.array([a.route.length for a in agents])
+    (vl_ahead,) = table.interp(rows[:, None], np.minimum(s[:, None] + o, length[:, None]), "vlim")
+    need = (vl_ahead**2 - (v * v)[:, None]) / (2 * np.maximum(o, 0.5))
+    accel = np.where(v[:, None] > vl_ahead, need, np.inf).min(axis=1, initial=np.inf)
+    (vl_here,) = table.interp(rows, s + v * DT, "vlim")
+    accel = np.minimum(accel, np.where(v > vl_here, (vl_here - v) / DT, np.inf))
+    return RouteAhead(street, accel)
+
+
+def desired_speed(ag: Agent, t: float, ego: EgoConfig, street_limit: float) -> float:
     """The speed (m/s) ``ag`` wants at time ``t``: walkers and cyclists their own (0 while a
-    walker pauses), vehicles ``speed_factor`` x the street limit. The ego redraws its factor
-    every ``ego.speed_change_s`` and, when it holds no reservation, sometimes stops."""
-    r = ag.route
+    walker pauses), vehicles ``speed_factor`` x the street limit ``street_limit`` (m/s). The
+    ego redraws its factor every ``ego.speed_change_s`` and, when it holds no reservation,
+    sometimes stops."""
     if ag.cls == "pedestrian":
         if t < ag.pause_until:
             return 0.0
         return ag.speed_factor
     if ag.cls == "cyclist":
         return ag.speed_factor
-    vst = float(np.interp(ag.s, r.s, r.vstreet))
+    vst = street_limit
     if ag.cls == "ego":
         if t >= ag.next_change:
             if ag.rng.random() < ego.stop_prob and not ag.grants:
@@ -127,10 +177,13 @@ def desired_speed(ag: Agent, t: float, ego: EgoConfig) -> float:
     return min(ag.speed_factor * vst, ag.kin.v_max)
 
 
-def acceleration(ag: Agent, t: float, gap: float, lead_speed: float, cfg: AgentsConfig) -> float:
+def acceleration(
+    ag: Agent, t: float, gap: float, lead_speed: float, ahead: RouteAhead, cfg: AgentsConfig
+) -> float:
     """The unclipped acceleration (m/s^2) of ``ag`` (with a route) at time ``t``; ``gap`` (m)
-    and ``lead_speed`` (m/s) are its :func:`perceive` obstacle. Requests the reservation of
-    the next zone event when the agent is close enough, and may start a walker's pause."""
+    and ``lead_speed`` (m/s) are its :func:`perceive` obstacle, ``ahead`` its
+    :class:`RouteAhead` (floats). Requests the reservation of the next zone event when the
+    agent is close enough, and may start a walker's pause."""
     k, r = ag.kin, ag.route
     # pedestrians pause now and then (never in or next to a zone)
     ev = next_event(ag)
@@ -138,7 +191,7 @@ def acceleration(ag: Agent, t: float, gap: float, lead_speed: float, cfg: Agents
         far = ev is None or ev.s_entry - ag.s > 4.0
         if far and ag.rng.random() < cfg.pedestrian.pause_rate_per_s * DT:
             ag.pause_until = t + float(ag.rng.uniform(*cfg.pedestrian.pause_s))
-    v0 = desired_speed(ag, t, cfg.ego)
+    v0 = desired_speed(ag, t, cfg.ego, float(ahead.street_limit))
     v = ag.v
     if v0 <= 0.01:
         a_free = -k.b_comf * min(1.0, v / 0.5) if v > 0 else 0.0
@@ -168,16 +221,7 @@ def acceleration(ag: Agent, t: float, gap: float, lead_speed: float, cfg: Agents
         a_int = min(a_int, -k.a_max * (s_star / max(g, 0.05)) ** 2)
     a = a_free + a_int
     # curve speed limit ahead (centre path)
-    d_look = max(v * v / (2 * k.b_comf) + 5.0, 3.0)
-    o = np.linspace(0.0, d_look, 16)
-    vl_ahead = np.interp(np.minimum(ag.s + o, r.length), r.s, r.vlim)
-    over = v > vl_ahead
-    if np.any(over):
-        need = (vl_ahead[over] ** 2 - v * v) / (2 * np.maximum(o[over], 0.5))
-        a = min(a, float(need.min()))
-    vl_here = float(np.interp(ag.s + v * DT, r.s, r.vlim))
-    if v > vl_here:
-        a = min(a, (vl_here - v) / DT)
+    a = min(a, float(ahead.curve_accel))
     # never run past the end of a finished route
     if r.done:
         a = min(a, -k.a_max * ((k.s0 + v * k.headway) / max(r.length - ag.s - 1.0, 0.05)) ** 2)

@@ -11,6 +11,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = [
+    "PolylineTable",
     "Pose",
     "bezier_turn",
     "path_curvature",
@@ -98,6 +99,60 @@ def path_curvature(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         k[1:-1] = dh / np.maximum(arm, 1e-9)
         k[0], k[-1] = k[1], k[-2]
     return s, h, k
+
+
+class PolylineTable:
+    """Several sampled functions of one variable, concatenated, to interpolate many of them
+    with a few numpy calls instead of one :func:`numpy.interp` call per function.
+
+    Row ``r`` is sampled at ``xp[r]`` (``(n_r,)``, non-decreasing, ``n_r >= 1``, no NaN) with
+    the values ``fields[name][r]`` (``(n_r,)``) of each named field. :meth:`interp` gives,
+    bit for bit, what ``np.interp(x, xp[r], fields[name][r])`` gives.
+
+    Args:
+        xp: the rows' sample positions.
+        fields: per field name, the rows' sample values.
+    """
+
+    def __init__(self, xp: list[np.ndarray], fields: dict[str, list[np.ndarray]]):
+        lens = np.array([len(a) for a in xp], dtype=np.int64)
+        self.stop = np.cumsum(lens)
+        self.start = self.stop - lens
+        self.xp = np.concatenate(xp) if len(xp) else np.zeros(0)
+        self.fields = {k: np.concatenate(v) if len(v) else np.zeros(0) for k, v in fields.items()}
+        # (row, x) in lexicographic order: numpy sorts and searches complex numbers that way
+        self._keys = np.repeat(np.arange(len(lens), dtype=np.float64), lens) + 1j * self.xp
+
+    def interp(self, rows, x, *names: str) -> tuple[np.ndarray, ...]:
+        """The fields ``names`` at positions ``x`` of rows ``rows`` (ints; broadcast with
+        ``x``), one array per name, shaped like the broadcast ``x``."""
+        rows, x = np.broadcast_arrays(np.asarray(rows, dtype=np.int64), np.asarray(x, float))
+        shape = x.shape
+        rows, x = rows.ravel(), x.ravel()
+        # numpy.interp's search: the j with xp[j] <= x < xp[j + 1] (-1 below the first sample)
+        j = np.searchsorted(self._keys, rows + 1j * x, side="right") - 1
+        lo, hi = self.start[rows], self.stop[rows] - 1
+        below, at_end = j < lo, j >= hi
+        j0 = np.clip(j, lo, np.maximum(hi - 1, lo))
+        j1 = np.minimum(j0 + 1, hi)
+        x0, x1 = self.xp[j0], self.xp[j1]
+        exact = x == x0
+        out = []
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for name in names:
+                fp = self.fields[name]
+                f0, f1 = fp[j0], fp[j1]
+                slope = (f1 - f0) / (x1 - x0)
+                # numpy.interp's formula, and its fallbacks where it gives NaN
+                res = slope * (x - x0) + f0
+                bad = np.isnan(res)
+                if bad.any():
+                    alt = slope * (x - x1) + f1
+                    res = np.where(bad, np.where(np.isnan(alt) & (f0 == f1), f0, alt), res)
+                res = np.where(exact, f0, res)
+                res = np.where(below, fp[lo], np.where(at_end, fp[hi], res))
+                out.append(res.reshape(shape))
+        return tuple(out)
 
 
 def rect_corners(cx, cy, heading, length, width) -> np.ndarray:

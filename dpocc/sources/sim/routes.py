@@ -13,13 +13,21 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from dpocc.sources.sim.geometry import Pose, path_curvature, straight
+from dpocc.sources.sim.geometry import PolylineTable, Pose, path_curvature, straight
 from dpocc.sources.sim.world import City, Zone
 
 if TYPE_CHECKING:
     from dpocc.sources.sim.agents import Agent, Kinematics
 
-__all__ = ["LaneCursor", "Planner", "Route", "WalkCursor", "ZoneEvent", "ZoneMove"]
+__all__ = [
+    "LaneCursor",
+    "Planner",
+    "Route",
+    "WalkCursor",
+    "ZoneEvent",
+    "ZoneMove",
+    "route_table",
+]
 
 
 class LaneCursor(NamedTuple):
@@ -159,6 +167,16 @@ class Route:
             np.interp(s, self.s, self.y),
             np.interp(s, self.s, self.h),
         )
+
+
+def route_table(routes: list[Route]) -> PolylineTable:
+    """The finalised arrays of ``routes`` as one :class:`PolylineTable` over arc length (row
+    ``i`` is ``routes[i]``; fields ``x``, ``y``, ``h``, ``vlim``, ``vstreet``), so that
+    ``table.interp(i, s, "x", "y", "h")`` is ``routes[i].pose(s)`` for many routes at once."""
+    fields = ("x", "y", "h", "vlim", "vstreet")
+    return PolylineTable(
+        [r.s for r in routes], {f: [getattr(r, f) for r in routes] for f in fields}
+    )
 
 
 class Planner:

@@ -211,17 +211,18 @@ class Spawner:
         center: np.ndarray,
         r_min: float,
         r_max: float,
-        active: list[Agent],
+        positions: np.ndarray,
+        veh_mask: np.ndarray,
         initial: bool,
         step: int,
     ) -> Agent | None:
         """One attempt to place a new agent of class ``cls`` (not the ego) between ``r_min``
-        and ``r_max`` (m) of ``center``, clear of the ``active`` agents; ``initial`` while
-        filling the neighbourhood before the first step (smaller clearances). Returns the new
-        agent, spawned at global step ``step``, or None when the drawn place does not do."""
+        and ``r_max`` (m) of ``center``, clear of the active agents at ``positions`` (``(n, 2)``
+        box centres, m; ``veh_mask`` ``(n,)`` bool, True for those that are not pedestrians);
+        ``initial`` while filling the neighbourhood before the first step (smaller
+        clearances). Returns the new agent, spawned at global step ``step``, or None when the
+        drawn place does not do."""
         rng = self.rng
-        positions = np.array([a.xy() for a in active])
-        veh_mask = np.array([a.cls != "pedestrian" for a in active], dtype=bool)
         near = self.streets_near(center, r_max)
         if not near:
             return None
@@ -237,7 +238,7 @@ class Spawner:
             if self._near_zone(st, u, 6.0 if initial else 12.0):
                 return None
             clear = 9.0 if initial else 25.0
-            if not self._free(p, clear, positions[veh_mask] if len(positions) else positions):
+            if not self._free(p, clear, positions[veh_mask]):
                 return None
             traits = self._traits(cls)
             v_des = traits.speed_factor * (st.speed_limit if cls == "vehicle" else 1.0)
@@ -260,7 +261,7 @@ class Spawner:
         d = float(np.hypot(p[0] - center[0], p[1] - center[1]))
         if d < r_min or d > r_max or self._near_zone(st, u, 2.5):
             return None
-        if not self._free(p, 1.3, positions[~veh_mask] if len(positions) else positions):
+        if not self._free(p, 1.3, positions[~veh_mask]):
             return None
         traits = self._traits("pedestrian")
         if standing:

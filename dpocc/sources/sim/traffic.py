@@ -31,9 +31,9 @@ import numpy as np
 
 from dpocc.sources.sim.agents import DT, Agent, Trajectory
 from dpocc.sources.sim.config import AgentsConfig
-from dpocc.sources.sim.control import acceleration, perceive
+from dpocc.sources.sim.control import RouteAhead, acceleration, look_ahead, perceive
 from dpocc.sources.sim.reservations import next_event, release
-from dpocc.sources.sim.routes import Planner
+from dpocc.sources.sim.routes import Planner, route_table
 from dpocc.sources.sim.spawning import Spawner
 from dpocc.sources.sim.world import City
 
@@ -78,15 +78,24 @@ class TrafficSim:
         self._admit(self.ego)
         center = self._ego_xy()
         self.target = self.spawner.targets(center)
+        occupied = _Occupied(self.active, positions(self.active))
         for cls in CLASSES:
             n_ok, tries = 0, 0
             while n_ok < self.target[cls] and tries < self.target[cls] * 6 + 10:
                 tries += 1
                 ag = self.spawner.try_spawn(
-                    cls, center, 0.0, cfg.active_radius_m, self.active, initial=True, step=0
+                    cls,
+                    center,
+                    0.0,
+                    cfg.active_radius_m,
+                    occupied.xy,
+                    occupied.vehicle,
+                    initial=True,
+                    step=0,
                 )
                 if ag is not None:
                     self._admit(ag)
+                    occupied.add(ag)
                     n_ok += 1
         self._clamp_initial_speeds()
 
@@ -122,12 +131,12 @@ class TrafficSim:
         cfg = self.cfg
         center = self._ego_xy()
         # cull
-        keep = []
-        for ag in self.active:
+        keep, kept_xy = [], []
+        for ag, (x, y) in zip(self.active, positions(self.active), strict=True):
             if ag is self.ego:
                 keep.append(ag)
+                kept_xy.append((x, y))
                 continue
-            x, y = ag.xy()
             gone = math.hypot(x - center[0], y - center[1]) > cfg.active_radius_m + 5.0
             if ag.route is not None and ag.route.done and ag.s >= ag.route.length - 1.0:
                 gone = True
@@ -135,7 +144,9 @@ class TrafficSim:
                 release(ag, everything=True)
             else:
                 keep.append(ag)
+                kept_xy.append((x, y))
         self.active = keep
+        occupied = _Occupied(keep, np.array(kept_xy).reshape(-1, 2))
         # spawn to keep the densities
         counts = dict.fromkeys(CLASSES, 0)
         for ag in self.active:
@@ -152,12 +163,14 @@ class TrafficSim:
                     center,
                     cfg.spawn_min_radius_m,
                     cfg.active_radius_m,
-                    self.active,
+                    occupied.xy,
+                    occupied.vehicle,
                     initial=False,
                     step=n,
                 )
                 if ag is not None:
                     self._admit(ag)
+                    occupied.add(ag)
                     counts[cls] += 1
         agents = self.active
         for ag in agents:
@@ -165,13 +178,19 @@ class TrafficSim:
                 if ag.route.length < ag.s + 90.0 and not ag.route.done:
                     self.planner.extend(ag, ag.s + 150.0)
                 release(ag)
-        seen = perceive(agents)
+        routed = [ag for ag in agents if ag.route is not None]
+        table = route_table([ag.route for ag in routed])
+        seen = perceive(agents, table)
+        ahead = look_ahead(routed, table)
+        row = {ag.uid: j for j, ag in enumerate(routed)}
         acc = np.zeros(len(agents))
         for i in sorted(range(len(agents)), key=lambda k: agents[k].uid):
             ag = agents[i]
             if ag.route is None:
                 continue
-            acc[i] = acceleration(ag, t, float(seen.gap[i]), float(seen.lead_speed[i]), cfg)
+            j = row[ag.uid]
+            here = RouteAhead(float(ahead.street_limit[j]), float(ahead.curve_accel[j]))
+            acc[i] = acceleration(ag, t, float(seen.gap[i]), float(seen.lead_speed[i]), here, cfg)
         # integrate and record
         for i, ag in enumerate(agents):
             ag.hist_s.append(ag.s)
@@ -184,6 +203,38 @@ class TrafficSim:
             ag.s = ag.s + 0.5 * (ag.v + v_new) * DT
             ag.v = v_new
         self.step_idx += 1
+
+
+def positions(agents: list[Agent]) -> np.ndarray:
+    """``(n, 2)`` current box-centre positions (m, world) of ``agents``: ``Agent.xy()`` of
+    each, with one batch of interpolations over the routes."""
+    xy = np.zeros((len(agents), 2))
+    routed = [i for i, ag in enumerate(agents) if ag.route is not None]
+    for i, ag in enumerate(agents):
+        if ag.route is None:
+            xy[i] = ag.static_pose.x, ag.static_pose.y
+    if routed:
+        table = route_table([agents[i].route for i in routed])
+        s = [agents[i].s for i in routed]
+        xy[routed, 0], xy[routed, 1] = table.interp(np.arange(len(routed)), s, "x", "y")
+    return xy
+
+
+class _Occupied:
+    """Where the active agents are while new ones are spawned (nobody moves then).
+
+    Attributes:
+        xy: ``(n, 2)`` box-centre positions, m.
+        vehicle: ``(n,)`` bool, the agent is not a pedestrian.
+    """
+
+    def __init__(self, agents: list[Agent], xy: np.ndarray):
+        self.xy = xy
+        self.vehicle = np.array([ag.cls != "pedestrian" for ag in agents], dtype=bool)
+
+    def add(self, ag: Agent) -> None:
+        self.xy = np.concatenate([self.xy, [ag.xy()]])
+        self.vehicle = np.append(self.vehicle, ag.cls != "pedestrian")
 
 
 class SimulatedTraffic(NamedTuple):
