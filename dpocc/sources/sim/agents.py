@@ -16,7 +16,7 @@ import numpy as np
 
 from dpocc.sources.frame import ObjectType
 from dpocc.sources.sim.geometry import Pose
-from dpocc.sources.sim.routes import Route, ZoneEvent
+from dpocc.sources.sim.routes import Route, ZoneEvent, route_table
 
 __all__ = [
     "DT",
@@ -33,6 +33,7 @@ __all__ = [
     "TrackPose",
     "TrackState",
     "Trajectory",
+    "TrajectoryTable",
 ]
 
 DT = 0.1
@@ -247,4 +248,67 @@ class Trajectory:
             shape = np.shape(s)
             return TrackPose(present, np.full(shape, x), np.full(shape, y), np.full(shape, h))
         x, y, h = ag.route.pose(s)
+        return TrackPose(present, x, y, h)
+
+
+class TrajectoryTable:
+    """Many trajectories' :meth:`~Trajectory.state_at` and :meth:`~Trajectory.pose_at` at once.
+
+    Row ``r`` is ``trajectories[r]``; each row is asked at its own fractional global step, and
+    the results are bit for bit those of the row's own method called with that step as a
+    scalar (a scalar ``tau ** 2`` is libm's ``pow``, which differs from ``tau * tau`` in the
+    last bit for about 0.1 % of values, so it is kept).
+
+    Args:
+        trajectories: the trajectories, fixed from now on.
+    """
+
+    def __init__(self, trajectories: list[Trajectory]):
+        self.trajectories = trajectories
+        lens = np.array([len(tr.steps) for tr in trajectories], dtype=np.int64)
+        self.count = lens
+        self.start = np.cumsum(lens) - lens
+        self.first = np.array([int(tr.steps[0]) for tr in trajectories], dtype=np.int64)
+        self.s, self.v, self.a = (
+            np.concatenate([getattr(tr, f) for tr in trajectories] or [np.zeros(0)])
+            for f in ("s", "v", "a")
+        )
+        self.routed = np.array([tr.agent.route is not None for tr in trajectories], dtype=bool)
+        self.route_row = np.cumsum(self.routed) - 1  # row in the route table
+        self._routes = route_table(
+            [tr.agent.route for tr in trajectories if tr.agent.route is not None]
+        )
+        static = [
+            (0.0, 0.0, 0.0) if tr.agent.route is not None else tr.agent.static_pose
+            for tr in trajectories
+        ]
+        self.static = np.array(static, dtype=np.float64).reshape(-1, 3)  # x, y, heading
+
+    def state_at(self, rows: np.ndarray, step_f: np.ndarray) -> TrackState:
+        """The states of trajectories ``rows`` (``(n,)`` int) at fractional global steps
+        ``step_f`` (``(n,)``)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        step_f = np.asarray(step_f, dtype=np.float64)
+        k = np.floor(step_f).astype(np.int64)
+        tau = (step_f - k) * DT
+        i = k - self.first[rows]
+        n = self.count[rows]
+        present = (i >= 0) & (i < n - 1) | (i == n - 1) & (tau == 0)
+        ic = self.start[rows] + np.clip(i, 0, n - 1)
+        tau2 = np.array([math.pow(x, 2.0) for x in tau.tolist()], dtype=np.float64)
+        s = self.s[ic] + self.v[ic] * tau + 0.5 * self.a[ic] * tau2
+        v = self.v[ic] + self.a[ic] * tau
+        return TrackState(present, s, v)
+
+    def pose_at(self, rows: np.ndarray, step_f: np.ndarray) -> TrackPose:
+        """The box-centre poses of trajectories ``rows`` (``(n,)`` int) at fractional global
+        steps ``step_f`` (``(n,)``)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        present, s, _ = self.state_at(rows, step_f)
+        x, y, h = (self.static[rows, k].copy() for k in range(3))
+        on = self.routed[rows]
+        if on.any():
+            x[on], y[on], h[on] = self._routes.interp(
+                self.route_row[rows[on]], s[on], "x", "y", "h"
+            )
         return TrackPose(present, x, y, h)

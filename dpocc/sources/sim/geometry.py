@@ -119,7 +119,8 @@ class PolylineTable:
         self.stop = np.cumsum(lens)
         self.start = self.stop - lens
         self.xp = np.concatenate(xp) if len(xp) else np.zeros(0)
-        self.fields = {k: np.concatenate(v) if len(v) else np.zeros(0) for k, v in fields.items()}
+        self._rows = fields
+        self._fields: dict[str, np.ndarray] = {}  # concatenated when first asked for
         # (row, x) in lexicographic order: numpy sorts and searches complex numbers that way
         self._keys = np.repeat(np.arange(len(lens), dtype=np.float64), lens) + 1j * self.xp
 
@@ -140,7 +141,7 @@ class PolylineTable:
         out = []
         with np.errstate(divide="ignore", invalid="ignore"):
             for name in names:
-                fp = self.fields[name]
+                fp = self._field(name)
                 f0, f1 = fp[j0], fp[j1]
                 slope = (f1 - f0) / (x1 - x0)
                 # numpy.interp's formula, and its fallbacks where it gives NaN
@@ -153,6 +154,12 @@ class PolylineTable:
                 res = np.where(below, fp[lo], np.where(at_end, fp[hi], res))
                 out.append(res.reshape(shape))
         return tuple(out)
+
+    def _field(self, name: str) -> np.ndarray:
+        if name not in self._fields:
+            rows = self._rows[name]
+            self._fields[name] = np.concatenate(rows) if len(rows) else np.zeros(0)
+        return self._fields[name]
 
 
 def rect_corners(cx, cy, heading, length, width) -> np.ndarray:

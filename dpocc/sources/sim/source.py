@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dpocc.sources.frame import Boxes, Frame
-from dpocc.sources.sim.agents import DT, EGO_CENTER_OFFSET
+from dpocc.sources.sim.agents import DT, EGO_CENTER_OFFSET, TrajectoryTable
 from dpocc.sources.sim.config import (
     AgentsConfig,
     ConfigError,
@@ -97,6 +97,7 @@ class SimSegment:
             source.scene.block_style_weights,
             source.scene.parking_occupancy,
         )
+        self._tracks = TrajectoryTable(self.trajectories)
         self._parts = {}
         for tr in self.trajectories:
             ag = tr.agent
@@ -172,22 +173,30 @@ class SimSegment:
             static_map[o[1]] = i
         pb = PrimitiveBuilder()
         g = self.city.ground
-        for tr in self.trajectories:
-            ag = tr.agent
-            present, x, y, h = tr.pose_at(float(step_k))
-            if not bool(present) or math.hypot(float(x) - fx, float(y) - fy) > rng_max:
+        tracks = self._tracks
+        everyone = np.arange(len(self.trajectories))
+        present, xs, ys, _ = tracks.pose_at(everyone, np.full(len(everyone), float(step_k)))
+        near, psi = [], []
+        for r in np.nonzero(present)[0].tolist():
+            x, y = float(xs[r]), float(ys[r])
+            if math.hypot(x - fx, y - fy) > rng_max:
                 continue
-            # the sweep time of the object's centre (rolling shutter)
-            pv = inv @ np.array([float(x), float(y), 0.0, 1.0])
-            psi = math.atan2(pv[1] - sensor_v[1], pv[0] - sensor_v[0])
-            c = int(np.round(lid.column_of(np.array([psi]), dyaw)[0])) % w
-            t_obj = t_k + float(lid.col_offset_s[c])
-            present, x, y, h = tr.pose_at(step_k + float(lid.col_offset_s[c]) / DT)
-            if not bool(present):
+            pv = inv @ np.array([x, y, 0.0, 1.0])
+            near.append(r)
+            psi.append(math.atan2(pv[1] - sensor_v[1], pv[0] - sensor_v[0]))
+        # each agent at the sweep time of its centre (rolling shutter)
+        cols = np.round(lid.column_of(np.array(psi), dyaw)).astype(np.int64) % w
+        offset = lid.col_offset_s[cols]
+        rows = np.array(near, dtype=np.int64)
+        sweep = step_k + offset / DT
+        present, xs, ys, hs = tracks.pose_at(rows, sweep)
+        _, _, vs = tracks.state_at(rows, sweep)
+        zbs = g.surface(xs, ys)
+        for n, r in enumerate(near):
+            if not present[n]:
                 continue
-            x, y, h = float(x), float(y), float(h)
-            _, _, v = tr.state_at(step_k + float(lid.col_offset_s[c]) / DT)
-            zb = float(g.surface(np.float64(x), np.float64(y)))
+            ag = self.trajectories[r].agent
+            x, y, h, zb = float(xs[n]), float(ys[n]), float(hs[n]), float(zbs[n])
             L, W, H = ag.size
             idx = len(objs)
             objs.append(
@@ -197,8 +206,8 @@ class SimSegment:
                     np.array([x, y, zb + H / 2]),
                     (L, W, H),
                     h,
-                    float(v),
-                    t_obj,
+                    float(vs[n]),
+                    t_k + float(offset[n]),
                     ("agent", ag.uid),
                 )
             )
