@@ -1,7 +1,14 @@
-"""Simulator throughput on one core: LiDAR frames per second at 64 x 2650 and the traffic
-simulation time of a 20 s segment.
+"""Simulator throughput on one core: milliseconds per frame of a generated segment (its traffic,
+city and scenery spread over its frames, plus casting the 64 x 2650 LiDAR frame), optionally
+against a previous implementation measured in the same run.
 
-Run: ``.venv/bin/python benchmarks/bench_sim.py [--frames N] [--columns W]``.
+Run: ``.venv/bin/python benchmarks/bench_sim.py [--frames N] [--columns W] [--repeats R]
+[--baseline-src DIR]``.
+
+``--baseline-src DIR`` times the ``dpocc`` package found in ``DIR`` as well (a checkout of an
+earlier commit, e.g. ``git worktree add /tmp/old 421f12f``), repeat by repeat in alternation
+with this checkout's, each repeat in a fresh process; the ratio of the minima is printed.
+Threads are limited to 1.
 """
 
 import os
@@ -10,50 +17,105 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
-
-from dpocc.sources.sim import SimSource  # noqa: E402
+HERE = Path(__file__).resolve().parents[1]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=20, help="frames to cast")
-    ap.add_argument("--columns", type=int, default=2650)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
-    src = SimSource(num_segments=1, seed=args.seed, lidar={"columns": args.columns})
+def measure(src: Path, frames: int, columns: int, seed: int) -> dict:
+    """One repeat, in this process, with the ``dpocc`` package of ``src``: seconds to simulate
+    the segment (traffic, city, scenery) and per cast frame; counts for context."""
+    sys.path.insert(0, str(src))
+    import numpy as np
+
+    import dpocc
+    from dpocc.sources.sim import SimSource
+
+    if not Path(dpocc.__file__).resolve().is_relative_to(src.resolve()):
+        raise SystemExit(f"imported {dpocc.__file__}, not the package in {src}")
+    source = SimSource(num_segments=1, seed=seed, lidar={"columns": columns})
     t0 = time.perf_counter()
-    seg = src.segment(src.segment_names()[0])
-    sim_s = time.perf_counter() - t0
-    times, points, objects, prims = [], [], [], []
-    ks = np.linspace(0, seg.frames_count - 1, args.frames).astype(int)
-    for k in ks:
+    seg = source.segment(source.segment_names()[0])
+    segment_s = time.perf_counter() - t0
+    times, points, objects = [], [], []
+    for k in np.linspace(0, seg.frames_count - 1, frames).astype(int):
         t1 = time.perf_counter()
-        f, _truth, _scan = seg.frame(int(k), return_truth=True)
+        f = seg.frame(int(k))
         times.append(time.perf_counter() - t1)
         points.append(int((f.range_image[..., 0] > 0).sum()))
         objects.append(len(f.boxes))
-    # primitive count of one frame, for context
-    fp = seg.frame_pose(int(ks[0]))
-    col = seg.ego_state(ks[0] * 0.1 + seg.lidar.col_offset_s)
-    _, p = seg._objects(int(ks[0]), fp, col)
-    prims.append(len(p))
-    t = np.array(times)
+    return {
+        "segment_s": segment_s,
+        "frame_s": times,
+        "frames_per_segment": seg.frames_count,
+        "agents": len(seg.trajectories),
+        "points": float(np.mean(points)),
+        "objects": float(np.mean(objects)),
+    }
+
+
+def run_repeat(src: Path, args) -> dict:
+    """One repeat in a fresh process (so no import or cache is shared between trees)."""
+    cmd = [sys.executable, __file__, "--worker", str(src)]
+    cmd += ["--frames", str(args.frames), "--columns", str(args.columns), "--seed", str(args.seed)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def per_frame_ms(r: dict) -> tuple[float, float, float]:
+    """(traffic share, cast, total) ms per frame of a repeat: the segment's simulation over its
+    frames plus the mean frame."""
+    traffic = 1e3 * r["segment_s"] / r["frames_per_segment"]
+    cast = 1e3 * statistics.mean(r["frame_s"])
+    return traffic, cast, traffic + cast
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=20, help="frames to cast per repeat")
+    ap.add_argument("--columns", type=int, default=2650)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=3, help="fresh processes per implementation")
+    ap.add_argument("--baseline-src", type=Path, help="source tree of the implementation to beat")
+    ap.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker is not None:
+        print(json.dumps(measure(args.worker, args.frames, args.columns, args.seed)))
+        return
+    trees = {"this": HERE}
+    if args.baseline_src is not None:
+        trees["baseline"] = args.baseline_src
+    results: dict[str, list[dict]] = {name: [] for name in trees}
+    for _ in range(args.repeats):
+        for name, src in trees.items():  # alternate, so both see the same machine load
+            results[name].append(run_repeat(src, args))
+    first = results["this"][0]
     print(
-        f"segment {seg.name}: traffic + city + scenery {sim_s:.2f} s "
-        f"({len(seg.trajectories)} agents over {seg.frames_count} frames)"
+        f"simulator, 1 thread, 64 x {args.columns} LiDAR, seed {args.seed}: "
+        f"{first['agents']} agents over {first['frames_per_segment']} frames, "
+        f"{first['points']:.0f} returns and {first['objects']:.1f} labelled objects per frame; "
+        f"{args.frames} frames cast per repeat, {args.repeats} repeats"
     )
-    print(
-        f"LiDAR 64 x {args.columns}: {1 / t.mean():.1f} frames/s "
-        f"(mean {1000 * t.mean():.0f} ms, min {1000 * t.min():.0f} ms, "
-        f"max {1000 * t.max():.0f} ms per frame over {len(t)} frames)"
-    )
-    print(
-        f"per frame: {np.mean(points):.0f} points, {np.mean(objects):.1f} labelled objects, "
-        f"{prims[0]} primitives within range"
-    )
+    print(f"  {'ms per frame':<22}{'traffic etc.':>14}{'LiDAR frame':>14}{'total':>10}")
+    best = {}
+    for name, src in trees.items():
+        rows = [per_frame_ms(r) for r in results[name]]
+        for label, pick in (("min", min), ("median", statistics.median)):
+            vals = [pick(col) for col in zip(*rows, strict=True)]
+            print(f"  {name + ' ' + label:<22}{vals[0]:>14.1f}{vals[1]:>14.1f}{vals[2]:>10.1f}")
+        best[name] = [min(col) for col in zip(*rows, strict=True)]
+        print(f"    ({src})")
+    if "baseline" in best:
+        ratio = [b / t for b, t in zip(best["baseline"], best["this"], strict=True)]
+        print(
+            f"  speed-up (baseline min / this min): traffic etc. {ratio[0]:.2f}x, "
+            f"LiDAR frame {ratio[1]:.2f}x, total {ratio[2]:.2f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -378,135 +378,115 @@ class LidarModel:
         kinds = prims.kind[idx]
         yaws = prims.yaw[idx]
         hxs, hys = prims.hx[idx], prims.hy[idx]
-        for n in order:
-            r0, r1 = int(row_lo[n]), int(row_hi[n])
-            if r1 <= r0:
-                continue
-            if full[n]:
-                ranges = [(0, w)]
-            else:
-                a0, a1 = int(col_lo[n]), int(col_hi[n])
-                s0 = a0 % w
-                e0 = s0 + (a1 - a0)
-                ranges = [(s0, e0)] if e0 <= w else [(s0, w), (0, e0 - w)]
-            for c0, c1 in ranges:
-                b0, b1 = c0 // _BLOCK, (c1 - 1) // _BLOCK + 1
-                rows_vis = np.nonzero(blk_max[r0:r1, b0:b1].max(axis=1) > d_near[n])[0]
-                if len(rows_vis) == 0:
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            # float32 per-pixel terms every primitive's test shares, computed once: 1 / dz
+            # (slabs), |d_xy|^2 and twice it (quadrics)
+            inv_dz = np.float32(1.0) / dz
+            dxy2 = dx * dx + dy * dy
+            rays = (ox, oy, oz, dx, dy, dz, inv_dz, dxy2, np.float32(2.0) * dxy2)
+            for n in order:
+                r0, r1 = int(row_lo[n]), int(row_hi[n])
+                if r1 <= r0:
                     continue
-                rr0, rr1 = r0 + int(rows_vis[0]), r0 + int(rows_vis[-1]) + 1
-                self._hit_one(
-                    kinds[n],
-                    pcx[n],
-                    pcy[n],
-                    yaws[n],
-                    hxs[n],
-                    hys[n],
-                    z0[n],
-                    z1[n],
-                    rr0,
-                    rr1,
-                    c0,
-                    c1,
-                    ox,
-                    oy,
-                    oz,
-                    dx,
-                    dy,
-                    dz,
-                    t,
-                    kind,
-                    obj,
-                    material,
-                    int(objs[n]),
-                    int(mats[n]),
-                    float(hitp[n]),
-                    rng,
-                )
+                if full[n]:
+                    ranges = [(0, w)]
+                else:
+                    a0, a1 = int(col_lo[n]), int(col_hi[n])
+                    s0 = a0 % w
+                    e0 = s0 + (a1 - a0)
+                    ranges = [(s0, e0)] if e0 <= w else [(s0, w), (0, e0 - w)]
+                for c0, c1 in ranges:
+                    b0, b1 = c0 // _BLOCK, (c1 - 1) // _BLOCK + 1
+                    rows_vis = np.nonzero(blk_max[r0:r1, b0:b1].max(axis=1) > d_near[n])[0]
+                    if len(rows_vis) == 0:
+                        continue
+                    rr0, rr1 = r0 + int(rows_vis[0]), r0 + int(rows_vis[-1]) + 1
+                    self._hit_one(
+                        kinds[n],
+                        pcx[n],
+                        pcy[n],
+                        yaws[n],
+                        hxs[n],
+                        hys[n],
+                        z0[n],
+                        z1[n],
+                        rr0,
+                        rr1,
+                        c0,
+                        c1,
+                        rays,
+                        t,
+                        kind,
+                        obj,
+                        material,
+                        int(objs[n]),
+                        int(mats[n]),
+                        float(hitp[n]),
+                        rng,
+                    )
 
     @staticmethod
     def _hit_one(
-        k,
-        cx,
-        cy,
-        yaw,
-        hx,
-        hy,
-        z0,
-        z1,
-        r0,
-        r1,
-        c0,
-        c1,
-        ox,
-        oy,
-        oz,
-        dx,
-        dy,
-        dz,
-        t,
-        kind,
-        obj,
-        material,
-        o,
-        m,
-        p,
-        rng,
+        k, cx, cy, yaw, hx, hy, z0, z1, r0, r1, c0, c1, rays, t, kind, obj, material, o, m, p, rng
     ):
+        """Test one primitive against pixels ``[r0:r1, c0:c1]`` and keep its hits that are
+        nearer than ``t`` (updated in place with ``kind``, ``obj``, ``material``). ``rays``:
+        :meth:`_cast_primitives`'s ray arrays; call it with floating-point errors ignored."""
+        ox, oy, oz, dx, dy, dz, inv_dz, dxy2, two_dxy2 = rays
         sx = dx[r0:r1, c0:c1]
         sy = dy[r0:r1, c0:c1]
         sz = dz[r0:r1, c0:c1]
         rox = ox[c0:c1] - np.float32(cx)
         roy = oy[c0:c1] - np.float32(cy)
         roz = oz[c0:c1]
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            if k == BOX:
-                c, s = np.float32(math.cos(yaw)), np.float32(math.sin(yaw))
-                lox = c * rox + s * roy
-                loy = c * roy - s * rox
-                ldx = c * sx + s * sy
-                ldy = c * sy - s * sx
-                inv = 1.0 / ldx
-                t1 = (-np.float32(hx) - lox) * inv
-                t2 = (np.float32(hx) - lox) * inv
-                tn = np.minimum(t1, t2)
-                tf = np.maximum(t1, t2)
-                inv = 1.0 / ldy
-                t1 = (-np.float32(hy) - loy) * inv
-                t2 = (np.float32(hy) - loy) * inv
-                tn = np.maximum(tn, np.minimum(t1, t2))
-                tf = np.minimum(tf, np.maximum(t1, t2))
-                inv = 1.0 / sz
-                t1 = (np.float32(z0) - roz) * inv
-                t2 = (np.float32(z1) - roz) * inv
-                tn = np.maximum(tn, np.minimum(t1, t2))
-                tf = np.minimum(tf, np.maximum(t1, t2))
-                hit = (tn <= tf) & (tn > 0)
-            elif k == CYLINDER:
-                a = sx * sx + sy * sy
-                b = 2.0 * (rox * sx + roy * sy)
-                cc = rox * rox + roy * roy - np.float32(hx * hx)
-                disc = b * b - 4.0 * a * cc
-                sq = np.sqrt(np.maximum(disc, 0))
-                tn = (-b - sq) / (2.0 * a)
-                tf = (-b + sq) / (2.0 * a)
-                inv = 1.0 / sz
-                t1 = (np.float32(z0) - roz) * inv
-                t2 = (np.float32(z1) - roz) * inv
-                tn = np.maximum(tn, np.minimum(t1, t2))
-                tf = np.minimum(tf, np.maximum(t1, t2))
-                hit = (disc >= 0) & (tn <= tf) & (tn > 0)
-            else:  # ellipsoid
-                cz = np.float32(0.5 * (z0 + z1))
-                kz = np.float32(hx / max(0.5 * (z1 - z0), 1e-6))
-                qz = (roz - cz) * kz
-                dzk = sz * kz
-                a = sx * sx + sy * sy + dzk * dzk
-                b = 2.0 * (rox * sx + roy * sy + qz * dzk)
-                cc = rox * rox + roy * roy + qz * qz - np.float32(hx * hx)
-                disc = b * b - 4.0 * a * cc
-                tn = (-b - np.sqrt(np.maximum(disc, 0))) / (2.0 * a)
-                hit = (disc >= 0) & (tn > 0)
+        if k == BOX:
+            c, s = np.float32(math.cos(yaw)), np.float32(math.sin(yaw))
+            lox = c * rox + s * roy
+            loy = c * roy - s * rox
+            ldx = c * sx + s * sy
+            ldy = c * sy - s * sx
+            inv = 1.0 / ldx
+            t1 = (-np.float32(hx) - lox) * inv
+            t2 = (np.float32(hx) - lox) * inv
+            tn = np.minimum(t1, t2)
+            tf = np.maximum(t1, t2)
+            inv = 1.0 / ldy
+            t1 = (-np.float32(hy) - loy) * inv
+            t2 = (np.float32(hy) - loy) * inv
+            tn = np.maximum(tn, np.minimum(t1, t2))
+            tf = np.minimum(tf, np.maximum(t1, t2))
+            inv = inv_dz[r0:r1, c0:c1]
+            t1 = (np.float32(z0) - roz) * inv
+            t2 = (np.float32(z1) - roz) * inv
+            tn = np.maximum(tn, np.minimum(t1, t2))
+            tf = np.minimum(tf, np.maximum(t1, t2))
+            hit = (tn <= tf) & (tn > 0)
+        elif k == CYLINDER:
+            a = dxy2[r0:r1, c0:c1]
+            b = 2.0 * (rox * sx + roy * sy)
+            cc = rox * rox + roy * roy - np.float32(hx * hx)
+            disc = b * b - 4.0 * a * cc
+            sq = np.sqrt(np.maximum(disc, 0))
+            two_a = two_dxy2[r0:r1, c0:c1]
+            tn = (-b - sq) / two_a
+            tf = (-b + sq) / two_a
+            inv = inv_dz[r0:r1, c0:c1]
+            t1 = (np.float32(z0) - roz) * inv
+            t2 = (np.float32(z1) - roz) * inv
+            tn = np.maximum(tn, np.minimum(t1, t2))
+            tf = np.minimum(tf, np.maximum(t1, t2))
+            hit = (disc >= 0) & (tn <= tf) & (tn > 0)
+        else:  # ellipsoid
+            cz = np.float32(0.5 * (z0 + z1))
+            kz = np.float32(hx / max(0.5 * (z1 - z0), 1e-6))
+            qz = (roz - cz) * kz
+            dzk = sz * kz
+            a = dxy2[r0:r1, c0:c1] + dzk * dzk
+            b = 2.0 * (rox * sx + roy * sy + qz * dzk)
+            cc = rox * rox + roy * roy + qz * qz - np.float32(hx * hx)
+            disc = b * b - 4.0 * a * cc
+            tn = (-b - np.sqrt(np.maximum(disc, 0))) / (2.0 * a)
+            hit = (disc >= 0) & (tn > 0)
         cur = t[r0:r1, c0:c1]
         better = hit & (tn < cur)
         if p < 1.0:
