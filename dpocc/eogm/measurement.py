@@ -73,6 +73,26 @@ class RayCaster:
             b = np.mod(b, self.n_bins)
         return b
 
+    def bin_of_direction(self, dir_x: np.ndarray, dir_y: np.ndarray) -> np.ndarray:
+        """``(N,)`` int64 bin of the azimuth ``atan2(dir_y, dir_x)``: bit for bit
+        ``bin_of(np.arctan2(dir_y, dir_x))`` in the arrays' precision (float32 or float64).
+
+        numpy's ``arctan2`` calls the C library once per element (about 28 ns); torch's is
+        vectorised, within 1 ulp of it, so its azimuths give the bins except next to a bin
+        edge: where the bin changes within 16 ulp of torch's azimuth, numpy's is computed.
+        """
+        dir_x, dir_y = np.asarray(dir_x), np.asarray(dir_y)
+        az = torch.atan2(torch.from_numpy(dir_y), torch.from_numpy(dir_x)).numpy()
+        az = az.astype(np.float64)
+        eps = 32.0 * float(np.finfo(dir_x.dtype).eps)  # 16 ulp at |azimuth| <= pi
+        lo = np.floor((az - eps + math.pi) / self.bin_width)
+        hi = np.floor((az + eps + math.pi) / self.bin_width)
+        edge = np.flatnonzero(lo != hi)
+        if len(edge):
+            exact = np.arctan2(dir_y[edge], dir_x[edge]).astype(np.float64)
+            hi[edge] = np.floor((exact + math.pi) / self.bin_width)
+        return np.mod(hi.astype(np.int64), self.n_bins)
+
     def _traverse(self) -> None:
         """Exact traversal of every bin's centre ray, from the sensor to the grid border."""
         g = self.grid
@@ -124,11 +144,17 @@ class RayCaster:
         Returns:
             ``(H, W)`` bool free cells (occupied cells are never free).
         """
+        return self.free_cells_of_bins(occupied, self.bin_of(ray_azimuth), ray_reach)
+
+    def free_cells_of_bins(
+        self, occupied: np.ndarray, ray_bin: np.ndarray, ray_reach: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`free_cells` of rays given by their bins (``(N,)`` int64, :meth:`bin_of`)."""
         g = self.grid
         occ = np.asarray(occupied, dtype=bool).ravel()
         if occ.size != g.height * g.width:
             raise ValueError(f"occupied must be {g.shape}, got shape {np.shape(occupied)}")
-        bins = torch.from_numpy(self.bin_of(ray_azimuth))
+        bins = torch.from_numpy(np.ascontiguousarray(ray_bin, dtype=np.int64))
         reach_t = torch.from_numpy(np.ascontiguousarray(ray_reach, dtype=np.float64))
         reach = torch.zeros(self.n_bins, dtype=torch.float64)
         reach.scatter_reduce_(0, bins, reach_t, "amax")

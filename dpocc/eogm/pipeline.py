@@ -203,7 +203,6 @@ class EogmPipeline:
         rays = self.rays(frame)
         sensor = rays.sensor
         miss_reach = np.inf if cfg.measurement.miss_range is None else cfg.measurement.miss_range
-        ray_az = np.concatenate([rays.azimuth, rays.miss_azimuth])
         ray_reach = np.concatenate([rays.reach, np.full(len(rays.miss_azimuth), miss_reach)])
         clock.tick("rays")
 
@@ -252,7 +251,11 @@ class EogmPipeline:
             n_bins = cfg.measurement.azimuth_bins or frame.range_image.shape[1]
         else:
             n_bins = cfg.measurement.azimuth_bins or _POINTS_BINS
-        free = self._caster(sensor, n_bins).free_cells(occupied, ray_az, ray_reach)
+        caster = self._caster(sensor, n_bins)
+        ray_bin = np.concatenate(
+            [caster.bin_of_direction(rays.dir_x, rays.dir_y), caster.bin_of(rays.miss_azimuth)]
+        )
+        free = caster.free_cells_of_bins(occupied, ray_bin, ray_reach)
         free &= ~self.ego
         meas = measurement_masses(occupied, free, cfg.measurement)
         clock.tick("measurement")

@@ -10,6 +10,7 @@ whole grid (docs/decisions.md, "Free space").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -35,8 +36,10 @@ class FrameRays:
 
     Attributes:
         x, y, z: ``(N,)`` float64 returns, metres, vehicle frame.
-        azimuth: ``(N,)`` float64 azimuth of each return seen from the sensor, radians
-            (vehicle frame, ``atan2(y - y_s, x - x_s)``).
+        dir_x, dir_y: ``(N,)`` a 2-D vector along each return's ray from the sensor (the
+            return's offset from the sensor, metres, or its beam's unit direction without
+            per-pixel poses), in the working precision (float32 on the range-image path with
+            one pose per column, else float64); :attr:`azimuth` is ``atan2(dir_y, dir_x)``.
         reach: ``(N,)`` float64 2-D distance of each return from the sensor, metres.
         miss_azimuth: ``(M,)`` float64 vehicle-frame azimuth (radians, from the sensor) of the
             beams without a return; empty when the frame has no range image.
@@ -46,10 +49,17 @@ class FrameRays:
     x: np.ndarray
     y: np.ndarray
     z: np.ndarray
-    azimuth: np.ndarray
+    dir_x: np.ndarray
+    dir_y: np.ndarray
     reach: np.ndarray
     miss_azimuth: np.ndarray
     sensor: np.ndarray
+
+    @cached_property
+    def azimuth(self) -> np.ndarray:
+        """``(N,)`` float64 azimuth of each return seen from the sensor, radians (vehicle
+        frame), computed in the working precision when first asked for."""
+        return np.arctan2(self.dir_y, self.dir_x).astype(np.float64)
 
     @property
     def points(self) -> np.ndarray:
@@ -67,7 +77,7 @@ class FrameRays:
         dy = y - sensor[1]
         miss = np.zeros(0) if miss_azimuth is None else miss_azimuth
         reach = np.sqrt(dx * dx + dy * dy)
-        return cls(x, y, z, np.arctan2(dy, dx), reach, miss, np.asarray(sensor))
+        return cls(x, y, z, dx, dy, reach, miss, np.asarray(sensor))
 
 
 class RangeImageProjector:
@@ -147,7 +157,8 @@ class RangeImageProjector:
                 x=x,
                 y=y,
                 z=z,
-                azimuth=self._azimuth_flat[hit],
+                dir_x=self._dir_xyz[0][hit],
+                dir_y=self._dir_xyz[1][hit],
                 reach=r * self._horizontal_flat[hit],
                 miss_azimuth=self._azimuth_flat[~hit],
                 sensor=self.origin.copy(),
@@ -209,7 +220,8 @@ class RangeImageProjector:
             x=hx.astype(np.float64),
             y=hy.astype(np.float64),
             z=hz.astype(np.float64),
-            azimuth=np.arctan2(dy, dx).astype(np.float64),
+            dir_x=dx,
+            dir_y=dy,
             reach=np.sqrt(dx * dx + dy * dy).astype(np.float64),
             miss_azimuth=miss,
             sensor=sensor.copy(),
