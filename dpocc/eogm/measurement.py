@@ -82,16 +82,22 @@ class RayCaster:
         edge: where the bin changes within 16 ulp of torch's azimuth, numpy's is computed.
         """
         dir_x, dir_y = np.asarray(dir_x), np.asarray(dir_y)
-        az = torch.atan2(torch.from_numpy(dir_y), torch.from_numpy(dir_x)).numpy()
-        az = az.astype(np.float64)
         eps = 32.0 * float(np.finfo(dir_x.dtype).eps)  # 16 ulp at |azimuth| <= pi
-        lo = np.floor((az - eps + math.pi) / self.bin_width)
-        hi = np.floor((az + eps + math.pi) / self.bin_width)
-        edge = np.flatnonzero(lo != hi)
+        with torch.no_grad():
+            az = torch.atan2(torch.from_numpy(dir_y), torch.from_numpy(dir_x)).double()
+            # IEEE arithmetic: the same numbers as numpy's; floor is monotonic, so the bin is
+            # certain where both ends of az +- eps fall in it
+            lo = torch.floor((az - eps + math.pi) / self.bin_width)
+            hi = torch.floor((az + eps + math.pi) / self.bin_width)
+            edge = torch.nonzero(lo != hi).ravel().numpy()
+            b = hi.numpy()
         if len(edge):
             exact = np.arctan2(dir_y[edge], dir_x[edge]).astype(np.float64)
-            hi[edge] = np.floor((exact + math.pi) / self.bin_width)
-        return np.mod(hi.astype(np.int64), self.n_bins)
+            b[edge] = np.floor((exact + math.pi) / self.bin_width)
+        b = b.astype(np.int64)
+        if b.size and (b.min() < 0 or b.max() >= self.n_bins):
+            b = np.mod(b, self.n_bins)
+        return b
 
     def _traverse(self) -> None:
         """Exact traversal of every bin's centre ray, from the sensor to the grid border."""
