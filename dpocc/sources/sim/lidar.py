@@ -33,6 +33,7 @@ from dpocc.sources.sim.config import LidarConfig, coerce
 from dpocc.sources.sim.primitives import (
     BOX,
     CYLINDER,
+    ELLIPSOID,
     REFLECTIVITY,
     Primitives,
     mat,
@@ -45,6 +46,7 @@ FRAME_PERIOD_S = 0.1
 HIT_NONE, HIT_GROUND, HIT_OBJECT = 0, 1, 2
 _ASPHALT, _CONCRETE = mat("asphalt"), mat("concrete")
 _BLOCK = 32  # columns per block of the ground-occlusion table
+_CHUNK = 65536  # pixels tested at once (fastest of 2k-1M here: 256 kB per float32 array)
 
 
 @dataclass
@@ -372,128 +374,199 @@ class LidarModel:
         tpad[:, :w] = t
         blk_max = tpad.reshape(nb, nblk, _BLOCK).max(axis=2)
         order = np.argsort(d_near)
-        mats = prims.material[idx]
-        objs = prims.obj[idx]
-        hitp = prims.hit_prob[idx]
-        kinds = prims.kind[idx]
-        yaws = prims.yaw[idx]
-        hxs, hys = prims.hx[idx], prims.hy[idx]
+        # the blocks of pixels each primitive is tested against, nearest primitive first
+        blocks = []  # (primitive, r0, r1, c0, c1)
+        for n in order.tolist():
+            r0, r1 = int(row_lo[n]), int(row_hi[n])
+            if r1 <= r0:
+                continue
+            if full[n]:
+                ranges = [(0, w)]
+            else:
+                a0, a1 = int(col_lo[n]), int(col_hi[n])
+                s0 = a0 % w
+                e0 = s0 + (a1 - a0)
+                ranges = [(s0, e0)] if e0 <= w else [(s0, w), (0, e0 - w)]
+            for c0, c1 in ranges:
+                b0, b1 = c0 // _BLOCK, (c1 - 1) // _BLOCK + 1
+                rows_vis = np.nonzero(blk_max[r0:r1, b0:b1].max(axis=1) > d_near[n])[0]
+                if len(rows_vis):
+                    blocks.append((n, r0 + int(rows_vis[0]), r0 + int(rows_vis[-1]) + 1, c0, c1))
+        if not blocks:
+            return
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             # float32 per-pixel terms every primitive's test shares, computed once: 1 / dz
             # (slabs), |d_xy|^2 and twice it (quadrics)
-            inv_dz = np.float32(1.0) / dz
             dxy2 = dx * dx + dy * dy
-            rays = (ox, oy, oz, dx, dy, dz, inv_dz, dxy2, np.float32(2.0) * dxy2)
-            for n in order:
-                r0, r1 = int(row_lo[n]), int(row_hi[n])
-                if r1 <= r0:
-                    continue
-                if full[n]:
-                    ranges = [(0, w)]
-                else:
-                    a0, a1 = int(col_lo[n]), int(col_hi[n])
-                    s0 = a0 % w
-                    e0 = s0 + (a1 - a0)
-                    ranges = [(s0, e0)] if e0 <= w else [(s0, w), (0, e0 - w)]
-                for c0, c1 in ranges:
-                    b0, b1 = c0 // _BLOCK, (c1 - 1) // _BLOCK + 1
-                    rows_vis = np.nonzero(blk_max[r0:r1, b0:b1].max(axis=1) > d_near[n])[0]
-                    if len(rows_vis) == 0:
-                        continue
-                    rr0, rr1 = r0 + int(rows_vis[0]), r0 + int(rows_vis[-1]) + 1
-                    self._hit_one(
-                        kinds[n],
-                        pcx[n],
-                        pcy[n],
-                        yaws[n],
-                        hxs[n],
-                        hys[n],
-                        z0[n],
-                        z1[n],
-                        rr0,
-                        rr1,
-                        c0,
-                        c1,
-                        rays,
-                        t,
-                        kind,
-                        obj,
-                        material,
-                        int(objs[n]),
-                        int(mats[n]),
-                        float(hitp[n]),
-                        rng,
+            shared = (np.float32(1.0) / dz, dxy2, np.float32(2.0) * dxy2)
+            self._hit_blocks(
+                np.array(blocks, dtype=np.int64),
+                prims.take(idx),
+                pcx,
+                pcy,
+                (ox, oy, oz, dx, dy, dz),
+                shared,
+                t,
+                kind,
+                obj,
+                material,
+                rng,
+            )
+
+    def _hit_blocks(self, blocks, prims, pcx, pcy, rays, shared, t, kind, obj, material, rng):
+        """Test every primitive against its blocks of pixels; the nearest hit of each pixel
+        wins (``t``, ``kind``, ``obj``, ``material`` are updated in place). Call it with
+        floating-point errors ignored.
+
+        Args:
+            blocks: ``(B, 5)`` int: primitive (index into ``prims``), rows ``[r0, r1)``,
+                columns ``[c0, c1)``; in test order (nearest primitive first).
+            prims: the primitives; ``pcx, pcy`` ``(P,)`` their centres in the shifted world, m.
+            rays: ``ox, oy, oz`` ``(W,)`` float32 ray origins per column and ``dx, dy, dz``
+                ``(beams, W)`` float32 unit directions, shifted world, m.
+            shared: ``(beams, W)`` float32 ``1 / dz``, ``dx^2 + dy^2`` and twice it.
+            t: ``(beams, W)`` float32 nearest range so far (the ground), m.
+
+        The result equals testing the blocks one by one in order against a per-pixel
+        nearest-hit buffer (strictly nearer wins, so on a tie the ground and then the earlier
+        block win), with the same float32 operations per pixel; each porous primitive draws
+        one ``rng.random`` float32 per pixel of its blocks, row-major, in block order. The
+        pixels are tested in chunks of about :data:`_CHUNK`, kind by kind, so that the
+        arrays stay in the cache.
+        """
+        pn, r0, r1, c0, c1 = blocks.T
+        ncol = c1 - c0
+        count = (r1 - r0) * ncol
+        porous = prims.hit_prob[pn] < 1.0
+        # one draw for all porous pixels, in block order: what one draw per block gives
+        u = rng.random(int(count[porous].sum()), dtype=np.float32)
+        u_first = np.cumsum(np.where(porous, count, 0)) - np.where(porous, count, 0)
+        # one segment per block row; along a segment the pixels are consecutive
+        nrow = r1 - r0
+        seg_blk = np.repeat(np.arange(len(blocks)), nrow)
+        seg_row = r0[seg_blk] + np.arange(len(seg_blk)) - np.repeat(np.cumsum(nrow) - nrow, nrow)
+        seg_kind = prims.kind[pn[seg_blk]]
+        t0 = t.reshape(-1)
+        found = []
+        for k in (BOX, CYLINDER, ELLIPSOID):
+            segs = np.flatnonzero(seg_kind == k)
+            if len(segs) == 0:
+                continue
+            chunk = np.cumsum(ncol[seg_blk[segs]]) // _CHUNK
+            cuts = np.flatnonzero(np.diff(chunk)) + 1
+            for part in np.split(segs, cuts):
+                blk, row = seg_blk[part], seg_row[part]
+                # u index of each segment's first pixel (row-major within its block)
+                u_seg = np.where(porous[blk], u_first[blk] + (row - r0[blk]) * ncol[blk], -1)
+                found.append(
+                    self._hit_segments(
+                        k, blk, row, pn, c0, ncol, prims, pcx, pcy, rays, shared, t0, u, u_seg
                     )
+                )
+        pix, tn, blk = (np.concatenate(v) for v in zip(*found, strict=True))
+        if len(pix) == 0:
+            return
+        # per pixel the nearest hit and, of equally near ones, the earliest block
+        best = t0.copy()
+        np.minimum.at(best, pix, tn)
+        near = tn == best[pix]
+        pix, blk = pix[near], blk[near]
+        first = np.full(len(t0), len(blocks), dtype=np.int64)
+        np.minimum.at(first, pix, blk)
+        win = blk == first[pix]
+        pix, j = pix[win], pn[blk[win]]
+        t0[pix] = best[pix]
+        kind.reshape(-1)[pix] = HIT_OBJECT
+        obj.reshape(-1)[pix] = prims.obj[j]
+        material.reshape(-1)[pix] = prims.material[j]
 
     @staticmethod
-    def _hit_one(
-        k, cx, cy, yaw, hx, hy, z0, z1, r0, r1, c0, c1, rays, t, kind, obj, material, o, m, p, rng
-    ):
-        """Test one primitive against pixels ``[r0:r1, c0:c1]`` and keep its hits that are
-        nearer than ``t`` (updated in place with ``kind``, ``obj``, ``material``). ``rays``:
-        :meth:`_cast_primitives`'s ray arrays; call it with floating-point errors ignored."""
-        ox, oy, oz, dx, dy, dz, inv_dz, dxy2, two_dxy2 = rays
-        sx = dx[r0:r1, c0:c1]
-        sy = dy[r0:r1, c0:c1]
-        sz = dz[r0:r1, c0:c1]
-        rox = ox[c0:c1] - np.float32(cx)
-        roy = oy[c0:c1] - np.float32(cy)
-        roz = oz[c0:c1]
+    def _hit_segments(k, blk, row, pn, c0, ncol, prims, pcx, pcy, rays, shared, t0, u, u_seg):
+        """The hits of primitives of kind ``k`` on row segments of their blocks that are nearer
+        than ``t0`` and (porous primitives) pass their draw: ``(pixel, range, block)``
+        arrays. Segment ``i`` is row ``row[i]`` of block ``blk[i]``; ``u_seg[i]`` is the
+        index in ``u`` of its first pixel's draw (-1: not porous)."""
+        ox, oy, oz, dx, dy, dz = rays
+        inv_dz, dxy2, two_dxy2 = shared
+        w = dx.shape[1]
+        length = ncol[blk]
+        start = np.cumsum(length) - length
+        along = np.arange(int(length.sum()))
+
+        def each(v):  # a per-segment value for each of its pixels
+            return np.repeat(v, length)
+
+        def running(first):  # first + 0, 1, 2, ... along each segment
+            return each(first - start) + along
+
+        cc = running(c0[blk])
+        pix = running(row * w + c0[blk])
+        j = pn[blk]
+        sx, sy, sz = dx.reshape(-1)[pix], dy.reshape(-1)[pix], dz.reshape(-1)[pix]
+        rox = ox[cc] - each(pcx[j].astype(np.float32))
+        roy = oy[cc] - each(pcy[j].astype(np.float32))
+        roz = oz[cc]
+        z0 = each(prims.z0[j].astype(np.float32))
+        z1 = each(prims.z1[j].astype(np.float32))
         if k == BOX:
-            c, s = np.float32(math.cos(yaw)), np.float32(math.sin(yaw))
+            yaw = prims.yaw[j].tolist()
+            c = each(np.array([math.cos(a) for a in yaw], dtype=np.float32))
+            s = each(np.array([math.sin(a) for a in yaw], dtype=np.float32))
+            hx = each(prims.hx[j].astype(np.float32))
+            hy = each(prims.hy[j].astype(np.float32))
             lox = c * rox + s * roy
             loy = c * roy - s * rox
             ldx = c * sx + s * sy
             ldy = c * sy - s * sx
             inv = 1.0 / ldx
-            t1 = (-np.float32(hx) - lox) * inv
-            t2 = (np.float32(hx) - lox) * inv
+            t1 = (-hx - lox) * inv
+            t2 = (hx - lox) * inv
             tn = np.minimum(t1, t2)
             tf = np.maximum(t1, t2)
             inv = 1.0 / ldy
-            t1 = (-np.float32(hy) - loy) * inv
-            t2 = (np.float32(hy) - loy) * inv
+            t1 = (-hy - loy) * inv
+            t2 = (hy - loy) * inv
             tn = np.maximum(tn, np.minimum(t1, t2))
             tf = np.minimum(tf, np.maximum(t1, t2))
-            inv = inv_dz[r0:r1, c0:c1]
-            t1 = (np.float32(z0) - roz) * inv
-            t2 = (np.float32(z1) - roz) * inv
+            inv = inv_dz.reshape(-1)[pix]
+            t1 = (z0 - roz) * inv
+            t2 = (z1 - roz) * inv
             tn = np.maximum(tn, np.minimum(t1, t2))
             tf = np.minimum(tf, np.maximum(t1, t2))
             hit = (tn <= tf) & (tn > 0)
         elif k == CYLINDER:
-            a = dxy2[r0:r1, c0:c1]
+            r2 = each((prims.hx[j] * prims.hx[j]).astype(np.float32))
+            a = dxy2.reshape(-1)[pix]
             b = 2.0 * (rox * sx + roy * sy)
-            cc = rox * rox + roy * roy - np.float32(hx * hx)
-            disc = b * b - 4.0 * a * cc
+            cq = rox * rox + roy * roy - r2
+            disc = b * b - 4.0 * a * cq
             sq = np.sqrt(np.maximum(disc, 0))
-            two_a = two_dxy2[r0:r1, c0:c1]
+            two_a = two_dxy2.reshape(-1)[pix]
             tn = (-b - sq) / two_a
             tf = (-b + sq) / two_a
-            inv = inv_dz[r0:r1, c0:c1]
-            t1 = (np.float32(z0) - roz) * inv
-            t2 = (np.float32(z1) - roz) * inv
+            inv = inv_dz.reshape(-1)[pix]
+            t1 = (z0 - roz) * inv
+            t2 = (z1 - roz) * inv
             tn = np.maximum(tn, np.minimum(t1, t2))
             tf = np.minimum(tf, np.maximum(t1, t2))
             hit = (disc >= 0) & (tn <= tf) & (tn > 0)
         else:  # ellipsoid
-            cz = np.float32(0.5 * (z0 + z1))
-            kz = np.float32(hx / max(0.5 * (z1 - z0), 1e-6))
+            h0, h1, hr = prims.z0[j], prims.z1[j], prims.hx[j]
+            cz = each((0.5 * (h0 + h1)).astype(np.float32))
+            kz = each((hr / np.maximum(0.5 * (h1 - h0), 1e-6)).astype(np.float32))
+            r2 = each((hr * hr).astype(np.float32))
             qz = (roz - cz) * kz
             dzk = sz * kz
-            a = dxy2[r0:r1, c0:c1] + dzk * dzk
+            a = dxy2.reshape(-1)[pix] + dzk * dzk
             b = 2.0 * (rox * sx + roy * sy + qz * dzk)
-            cc = rox * rox + roy * roy + qz * qz - np.float32(hx * hx)
-            disc = b * b - 4.0 * a * cc
+            cq = rox * rox + roy * roy + qz * qz - r2
+            disc = b * b - 4.0 * a * cq
             tn = (-b - np.sqrt(np.maximum(disc, 0))) / (2.0 * a)
             hit = (disc >= 0) & (tn > 0)
-        cur = t[r0:r1, c0:c1]
-        better = hit & (tn < cur)
-        if p < 1.0:
-            better &= rng.random(better.shape, dtype=np.float32) < p
-        if not better.any():
-            return
-        np.copyto(cur, tn, where=better)
-        np.copyto(kind[r0:r1, c0:c1], HIT_OBJECT, where=better)
-        np.copyto(obj[r0:r1, c0:c1], o, where=better)
-        np.copyto(material[r0:r1, c0:c1], m, where=better)
+        keep = hit & (tn < t0[pix])
+        if (u_seg >= 0).any():
+            por = each(u_seg >= 0)
+            ui = np.where(por, running(u_seg), 0)
+            keep &= ~por | (u[ui] < each(prims.hit_prob[j]))
+        keep = np.flatnonzero(keep)
+        return pix[keep], tn[keep], each(blk)[keep]
