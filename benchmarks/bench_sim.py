@@ -39,19 +39,20 @@ def measure(src: Path, frames: int, columns: int, seed: int) -> dict:
     if not Path(dpocc.__file__).resolve().is_relative_to(src.resolve()):
         raise SystemExit(f"imported {dpocc.__file__}, not the package in {src}")
     source = SimSource(num_segments=1, seed=seed, lidar={"columns": columns})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     seg = source.segment(source.segment_names()[0])
-    segment_s = time.perf_counter() - t0
-    times, points, objects = [], [], []
+    segment_s = {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0}
+    times, cpu, points, objects = [], [], [], []
     for k in np.linspace(0, seg.frames_count - 1, frames).astype(int):
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         f = seg.frame(int(k))
         times.append(time.perf_counter() - t1)
+        cpu.append(time.process_time() - c1)
         points.append(int((f.range_image[..., 0] > 0).sum()))
         objects.append(len(f.boxes))
     return {
         "segment_s": segment_s,
-        "frame_s": times,
+        "frame_s": {"wall": times, "cpu": cpu},
         "frames_per_segment": seg.frames_count,
         "agents": len(seg.trajectories),
         "points": float(np.mean(points)),
@@ -67,11 +68,11 @@ def run_repeat(src: Path, args) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def per_frame_ms(r: dict) -> tuple[float, float, float]:
-    """(traffic share, cast, total) ms per frame of a repeat: the segment's simulation over its
-    frames plus the mean frame."""
-    traffic = 1e3 * r["segment_s"] / r["frames_per_segment"]
-    cast = 1e3 * statistics.mean(r["frame_s"])
+def per_frame_ms(r: dict, clock: str) -> tuple[float, float, float]:
+    """(traffic share, cast, total) ms per frame of a repeat on ``clock`` (``wall`` or ``cpu``,
+    the process's CPU time): the segment's simulation over its frames plus the mean frame."""
+    traffic = 1e3 * r["segment_s"][clock] / r["frames_per_segment"]
+    cast = 1e3 * statistics.mean(r["frame_s"][clock])
     return traffic, cast, traffic + cast
 
 
@@ -101,21 +102,24 @@ def main() -> None:
         f"{first['points']:.0f} returns and {first['objects']:.1f} labelled objects per frame; "
         f"{args.frames} frames cast per repeat, {args.repeats} repeats"
     )
-    print(f"  {'ms per frame':<22}{'traffic etc.':>14}{'LiDAR frame':>14}{'total':>10}")
-    best = {}
     for name, src in trees.items():
-        rows = [per_frame_ms(r) for r in results[name]]
-        for label, pick in (("min", min), ("median", statistics.median)):
-            vals = [pick(col) for col in zip(*rows, strict=True)]
-            print(f"  {name + ' ' + label:<22}{vals[0]:>14.1f}{vals[1]:>14.1f}{vals[2]:>10.1f}")
-        best[name] = [min(col) for col in zip(*rows, strict=True)]
-        print(f"    ({src})")
-    if "baseline" in best:
-        ratio = [b / t for b, t in zip(best["baseline"], best["this"], strict=True)]
-        print(
-            f"  speed-up (baseline min / this min): traffic etc. {ratio[0]:.2f}x, "
-            f"LiDAR frame {ratio[1]:.2f}x, total {ratio[2]:.2f}x"
-        )
+        print(f"  {name}: {src}")
+    for clock in ("wall", "cpu"):
+        head = f"ms per frame, {clock}"
+        print(f"  {head:<24}{'traffic etc.':>14}{'LiDAR frame':>14}{'total':>10}")
+        best = {}
+        for name in trees:
+            rows = [per_frame_ms(r, clock) for r in results[name]]
+            for label, pick in (("min", min), ("median", statistics.median)):
+                v = [pick(col) for col in zip(*rows, strict=True)]
+                print(f"  {name + ' ' + label:<24}{v[0]:>14.1f}{v[1]:>14.1f}{v[2]:>10.1f}")
+            best[name] = [min(col) for col in zip(*rows, strict=True)]
+        if "baseline" in best:
+            ratio = [b / t for b, t in zip(best["baseline"], best["this"], strict=True)]
+            print(
+                f"  speed-up ({clock}, baseline min / this min): traffic etc. {ratio[0]:.2f}x, "
+                f"LiDAR frame {ratio[1]:.2f}x, total {ratio[2]:.2f}x"
+            )
 
 
 if __name__ == "__main__":

@@ -374,25 +374,8 @@ class LidarModel:
         tpad[:, :w] = t
         blk_max = tpad.reshape(nb, nblk, _BLOCK).max(axis=2)
         order = np.argsort(d_near)
-        # the blocks of pixels each primitive is tested against, nearest primitive first
-        blocks = []  # (primitive, r0, r1, c0, c1)
-        for n in order.tolist():
-            r0, r1 = int(row_lo[n]), int(row_hi[n])
-            if r1 <= r0:
-                continue
-            if full[n]:
-                ranges = [(0, w)]
-            else:
-                a0, a1 = int(col_lo[n]), int(col_hi[n])
-                s0 = a0 % w
-                e0 = s0 + (a1 - a0)
-                ranges = [(s0, e0)] if e0 <= w else [(s0, w), (0, e0 - w)]
-            for c0, c1 in ranges:
-                b0, b1 = c0 // _BLOCK, (c1 - 1) // _BLOCK + 1
-                rows_vis = np.nonzero(blk_max[r0:r1, b0:b1].max(axis=1) > d_near[n])[0]
-                if len(rows_vis):
-                    blocks.append((n, r0 + int(rows_vis[0]), r0 + int(rows_vis[-1]) + 1, c0, c1))
-        if not blocks:
+        blocks = self._visible_blocks(order, row_lo, row_hi, col_lo, col_hi, full, blk_max, d_near)
+        if len(blocks) == 0:
             return
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             # float32 per-pixel terms every primitive's test shares, computed once: 1 / dz
@@ -400,7 +383,7 @@ class LidarModel:
             dxy2 = dx * dx + dy * dy
             shared = (np.float32(1.0) / dz, dxy2, np.float32(2.0) * dxy2)
             self._hit_blocks(
-                np.array(blocks, dtype=np.int64),
+                blocks,
                 prims.take(idx),
                 pcx,
                 pcy,
@@ -412,6 +395,57 @@ class LidarModel:
                 material,
                 rng,
             )
+
+    def _visible_blocks(self, order, row_lo, row_hi, col_lo, col_hi, full, blk_max, d_near):
+        """The blocks of pixels each primitive is tested against, nearest primitive first.
+
+        Args:
+            order: ``(P,)`` the primitives in test order.
+            row_lo, row_hi: ``(P,)`` rows ``[row_lo, row_hi)`` a primitive can subtend.
+            col_lo, col_hi: ``(P,)`` columns ``[col_lo, col_hi)``, to be taken modulo ``W``.
+            full: ``(P,)`` bool, the primitive spans every column.
+            blk_max: ``(beams, ceil(W / _BLOCK))`` float32 farthest ground hit per row and
+                block of ``_BLOCK`` columns, m.
+            d_near: ``(P,)`` nearest horizontal distance of a primitive from the sensor, m.
+
+        Returns:
+            ``(B, 5)`` int64 blocks (primitive, r0, r1, c0, c1): each primitive's column range
+            (two where it wraps around column 0), cut to the rows where some ground hit of the
+            range is farther than the primitive; ranges without such a row are left out.
+        """
+        nb, w = self.beams, self.columns
+        n = order[row_hi[order] > row_lo[order]]
+        s0 = np.where(full[n], 0, col_lo[n] % w)
+        e0 = np.where(full[n], w, s0 + (col_hi[n] - col_lo[n]))
+        parts = 1 + (e0 > w)  # a range that wraps around column 0 is two
+        n, s0, e0 = (np.repeat(v, parts) for v in (n, s0, e0))
+        second = np.zeros(len(n), dtype=bool)
+        second[np.cumsum(parts)[parts == 2] - 1] = True
+        c0 = np.where(second, 0, s0)
+        c1 = np.where(second, e0 - w, np.minimum(e0, w))
+        # the maximum of blk_max over each range's blocks [b0, b1), per row: two overlapping
+        # power-of-two windows of a sparse table
+        b0, b1 = c0 // _BLOCK, (c1 - 1) // _BLOCK + 1
+        levels = [blk_max]
+        while 2 ** len(levels) <= blk_max.shape[1]:
+            prev, half = levels[-1], 2 ** (len(levels) - 1)
+            levels.append(np.maximum(prev[:, :-half], prev[:, half:]))
+        table = np.full((len(levels), *blk_max.shape), -np.inf, dtype=np.float32)
+        for k, lv in enumerate(levels):
+            table[k, :, : lv.shape[1]] = lv
+        lvl = np.frexp(b1 - b0)[1] - 1  # floor(log2(b1 - b0))
+        rows = np.arange(nb)
+        far = np.maximum(
+            table[lvl[:, None], rows[None, :], b0[:, None]],
+            table[lvl[:, None], rows[None, :], (b1 - 2**lvl)[:, None]],
+        )
+        lo, hi = row_lo[n][:, None], row_hi[n][:, None]
+        vis = (rows >= lo) & (rows < hi) & (far > d_near[n][:, None])
+        keep = vis.any(axis=1)
+        vis = vis[keep]
+        r0 = np.argmax(vis, axis=1)
+        r1 = nb - np.argmax(vis[:, ::-1], axis=1)
+        return np.stack([n[keep], r0, r1, c0[keep], c1[keep]], axis=1).astype(np.int64)
 
     def _hit_blocks(self, blocks, prims, pcx, pcy, rays, shared, t, kind, obj, material, rng):
         """Test every primitive against its blocks of pixels; the nearest hit of each pixel
