@@ -236,8 +236,8 @@ class LidarModel:
         if g.waves:
             for _ in range(2):
                 px, py = ox + t_road * dx, oy + t_road * dy
-                f = oz + t_road * dz - g.height(px, py)
-                gx, gy = g.gradient(px, py)
+                z, gx, gy = g.height_gradient(px, py)
+                f = oz + t_road * dz - z
                 fp = dz - gx * dx - gy * dy
                 t_road = t_road - f / np.minimum(fp, np.float32(-1e-6))
         ok &= (t_road > 0) & (fp < -1e-6)

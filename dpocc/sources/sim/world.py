@@ -192,6 +192,27 @@ class Ground:
             gy += dt.type(ky) * c
         return gx, gy
 
+    def height_gradient(self, x, y):
+        """``(height(x, y), *gradient(x, y))``, the same numbers, with each wave's phase
+        computed once for both (float32 arrays; other inputs call the two)."""
+        if not (isinstance(x, np.ndarray) and x.dtype == np.float32):
+            return (self.height(x, y), *self.gradient(x, y))
+        f = np.float32
+        ox, oy = self.offset
+        a, b = self.slope
+        z = f(a) * x + f(b) * y + f(a * ox + b * oy)
+        gx = np.full(np.shape(x), a, dtype=f)
+        gy = np.full(np.shape(y), b, dtype=f)
+        for amp, kx, ky, ph in self.waves:
+            phase = f(kx) * x + f(ky) * y + f(ph + kx * ox + ky * oy)
+            z += f(amp) * np.sin(phase)
+            if kx == 0 and ky == 0:
+                continue
+            c = f(amp) * np.cos(phase)
+            gx += f(kx) * c
+            gy += f(ky) * c
+        return z, gx, gy
+
     def is_road(self, x, y):
         """True on a carriageway (everywhere when the ground has no streets)."""
         if self.streets is None:
