@@ -145,3 +145,18 @@ def test_measurement_masses_and_config_errors():
         MeasurementConfig(azimuth_bins=2)
     with pytest.raises(ValueError, match="outside the grid"):
         RayCaster(GridSpec(4, 4, 1 / 3), np.array([3.0, 0.0]), 16)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_bin_of_direction_is_bin_of_numpy_azimuth(dtype):
+    """Directions next to bin edges too: torch's atan2 gives the bins, numpy's decides there."""
+    grid = GridSpec(height=64, width=64, resolution=1 / 3)
+    caster = RayCaster(grid, SENSOR, 2650)
+    rng = np.random.default_rng(5)
+    n = 100_000
+    edge = -math.pi + rng.integers(0, 2651, n) * caster.bin_width
+    az = edge + rng.normal(size=n) * rng.choice([1e-9, 1e-7, 1e-5, 1e-3], n)
+    r = rng.uniform(0.1, 80.0, n)
+    dir_x, dir_y = (r * np.cos(az)).astype(dtype), (r * np.sin(az)).astype(dtype)
+    want = caster.bin_of(np.arctan2(dir_y, dir_x))
+    assert np.array_equal(caster.bin_of_direction(dir_x, dir_y), want)

@@ -6,9 +6,9 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from dpocc.sources.sim.agents import DT
+from dpocc.sources.sim.agents import DT, TrajectoryTable
 from dpocc.sources.sim.config import AgentsConfig, SceneConfig, coerce
-from dpocc.sources.sim.geometry import rect_corners, rects_overlap
+from dpocc.sources.sim.geometry import PolylineTable, rect_corners, rects_overlap
 from dpocc.sources.sim.scenery import build_scenery
 from dpocc.sources.sim.traffic import simulate_traffic
 from dpocc.sources.sim.world import build_city
@@ -179,3 +179,46 @@ def test_output_pinned():
     assert ego.v[-1] == pytest.approx(3.5143106301331906, rel=1e-9)
     assert sum(tr.s[-1] for tr in trs) == pytest.approx(1801.2795968220157, rel=1e-9)
     assert _digest(trs, ego) == PINNED_DIGEST
+
+
+def test_polyline_table_is_numpy_interp_bit_for_bit():
+    rng = np.random.default_rng(7)
+    xp, fp = [], []
+    for _ in range(60):
+        n = int(rng.integers(1, 40))
+        steps = rng.random(n - 1) * rng.choice([0.0, 0.5, 1.0], n - 1)  # repeated samples too
+        xp.append(np.concatenate([[0.0], np.cumsum(steps)]))
+        fp.append(rng.normal(size=n) * 50)
+    table = PolylineTable(xp, {"f": fp})
+    rows = rng.integers(0, len(xp), 4000)
+    x = np.array(
+        [
+            rng.choice(
+                [
+                    xp[r][rng.integers(len(xp[r]))],  # on a sample
+                    np.nextafter(xp[r][rng.integers(len(xp[r]))], np.inf),
+                    rng.uniform(-1.0, xp[r][-1] + 1.0),  # beyond both ends too
+                ]
+            )
+            for r in rows
+        ]
+    )
+    (got,) = table.interp(rows, x, "f")
+    want = np.array([np.interp(v, xp[r], fp[r]) for v, r in zip(x, rows, strict=True)])
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
+def test_trajectory_table_is_each_trajectory_bit_for_bit(sim):
+    _, _, trs, ego, _ = sim
+    allt = [ego, *trs]
+    table = TrajectoryTable(allt)
+    rng = np.random.default_rng(3)
+    rows = rng.integers(0, len(allt), 500)
+    steps = np.array([allt[r].steps[0] + rng.uniform(-2.0, len(allt[r].steps) + 1.0) for r in rows])
+    state, pose = table.state_at(rows, steps), table.pose_at(rows, steps)
+    for i, (r, st) in enumerate(zip(rows, steps, strict=True)):
+        want_state = allt[r].state_at(float(st))
+        want_pose = allt[r].pose_at(float(st))
+        assert [float(v[i]) for v in state[1:]] == [float(v) for v in want_state[1:]]
+        assert [float(v[i]) for v in pose[1:]] == [float(v) for v in want_pose[1:]]
+        assert bool(state.present[i]) == bool(want_state.present)
