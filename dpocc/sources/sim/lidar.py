@@ -219,7 +219,21 @@ class LidarModel:
 
     # ---------------------------------------------------------------- ground
     def _cast_ground(self, g: Ground, ox, oy, oz, dx, dy, dz):
-        """Nearest ground hit per ray (carriageway, sidewalk top or curb face)."""
+        """Nearest ground hit per ray (carriageway, sidewalk top or curb face): ``(beams, W)``
+        float32 range (m, inf: none) and int16 material. Only the beams with a ray that points
+        down the ground plane are cast (the others hit nothing: inf, asphalt)."""
+        a32, b32 = np.float32(g.slope[0]), np.float32(g.slope[1])
+        down = np.flatnonzero(((dz - a32 * dx - b32 * dy) < -1e-6).any(axis=1))
+        t = np.full(dx.shape, np.inf, dtype=np.float32)
+        surf = np.full(dx.shape, _ASPHALT, dtype=np.int16)
+        if len(down):
+            rows = slice(down[0], down[-1] + 1)
+            t[rows], surf[rows] = self._ground_hits(g, ox, oy, oz, dx[rows], dy[rows], dz[rows])
+        return t, surf
+
+    def _ground_hits(self, g: Ground, ox, oy, oz, dx, dy, dz):
+        """:meth:`_cast_ground` of some beams: ``ox, oy, oz`` ``(W,)`` float32 ray origins,
+        ``dx, dy, dz`` ``(rows, W)`` float32 unit directions (shifted world, m)."""
         a, b = g.slope
         tmax = self.cfg.max_range_m + 5.0
         raised_h = g.curb_height if (g.streets is not None and g.curb_height > 0) else 0.0
