@@ -35,6 +35,10 @@ from dpocc.eogm.grid import GridSpec
 
 __all__ = ["MeasurementConfig", "RayCaster", "measurement_masses"]
 
+_EDGE = 4e-3
+"""Distance to a bin edge (in bins) within which :meth:`RayCaster.bin_of_direction` asks
+numpy's azimuth: four times its float32 estimate's error bound."""
+
 
 class RayCaster:
     """Free space along rays from a fixed sensor position (see the module docstring).
@@ -78,23 +82,24 @@ class RayCaster:
         ``bin_of(np.arctan2(dir_y, dir_x))`` in the arrays' precision (float32 or float64).
 
         numpy's ``arctan2`` calls the C library once per element (about 28 ns); torch's is
-        vectorised, within 1 ulp of it, so its azimuths give the bins except next to a bin
-        edge: where the bin changes within 16 ulp of torch's azimuth, numpy's is computed.
+        vectorised, and each is within 1-2 ulp of the true azimuth. The bins come from
+        torch's azimuths in float32, ``floor((az + pi) * n_bins / (2 pi))``, which lies within
+        about 1e-3 bins of ``(a + pi) / bin_width`` for numpy's azimuth ``a`` (4 ulp between
+        the two azimuths, 4e-4 bins at 2650 bins; the float32 constants and roundings, 4e-4);
+        where it lies within :data:`_EDGE` bins of an integer, numpy's azimuth and formula
+        decide.
         """
         dir_x, dir_y = np.asarray(dir_x), np.asarray(dir_y)
-        eps = 32.0 * float(np.finfo(dir_x.dtype).eps)  # 16 ulp at |azimuth| <= pi
         with torch.no_grad():
-            az = torch.atan2(torch.from_numpy(dir_y), torch.from_numpy(dir_x)).double()
-            # IEEE arithmetic: the same numbers as numpy's; floor is monotonic, so the bin is
-            # certain where both ends of az +- eps fall in it
-            lo = torch.floor((az - eps + math.pi) / self.bin_width)
-            hi = torch.floor((az + eps + math.pi) / self.bin_width)
-            edge = torch.nonzero(lo != hi).ravel().numpy()
-            b = hi.numpy()
+            az = torch.atan2(torch.from_numpy(dir_y), torch.from_numpy(dir_x)).float()
+            v = (az + math.pi) * (self.n_bins / (2.0 * math.pi))
+            b = torch.floor(v)
+            frac = v - b
+            edge = torch.nonzero((frac < _EDGE) | (frac > 1.0 - _EDGE)).ravel().numpy()
+            b = b.to(torch.int64).numpy()
         if len(edge):
             exact = np.arctan2(dir_y[edge], dir_x[edge]).astype(np.float64)
-            b[edge] = np.floor((exact + math.pi) / self.bin_width)
-        b = b.astype(np.int64)
+            b[edge] = np.floor((exact + math.pi) / self.bin_width).astype(np.int64)
         if b.size and (b.min() < 0 or b.max() >= self.n_bins):
             b = np.mod(b, self.n_bins)
         return b
