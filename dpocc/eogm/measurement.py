@@ -35,9 +35,10 @@ from dpocc.eogm.grid import GridSpec
 
 __all__ = ["MeasurementConfig", "RayCaster", "measurement_masses"]
 
-_EDGE = 4e-3
-"""Distance to a bin edge (in bins) within which :meth:`RayCaster.bin_of_direction` asks
-numpy's azimuth: four times its float32 estimate's error bound."""
+_EDGE_PER_BIN = 1.5e-6
+"""Distance to a bin edge, in bins per bin of the circle, within which
+:meth:`RayCaster.bin_of_direction` asks numpy's azimuth (4e-3 bins at 2650 bins: four times
+its float32 estimate's error bound, which grows with the bin count)."""
 
 
 class RayCaster:
@@ -84,10 +85,10 @@ class RayCaster:
         numpy's ``arctan2`` calls the C library once per element (about 28 ns); torch's is
         vectorised, and each is within 1-2 ulp of the true azimuth. The bins come from
         torch's azimuths in float32, ``floor((az + pi) * n_bins / (2 pi))``, which lies within
-        about 1e-3 bins of ``(a + pi) / bin_width`` for numpy's azimuth ``a`` (4 ulp between
-        the two azimuths, 4e-4 bins at 2650 bins; the float32 constants and roundings, 4e-4);
-        where it lies within :data:`_EDGE` bins of an integer, numpy's azimuth and formula
-        decide.
+        about 1e-3 bins of ``(a + pi) / bin_width`` for numpy's azimuth ``a`` at 2650 bins (4
+        ulp between the two azimuths, 4e-4 bins; the float32 constants and roundings, 4e-4;
+        both in proportion to the bin count); where it lies within
+        ``_EDGE_PER_BIN * n_bins`` bins of an integer, numpy's azimuth and formula decide.
         """
         dir_x, dir_y = np.asarray(dir_x), np.asarray(dir_y)
         with torch.no_grad():
@@ -95,7 +96,8 @@ class RayCaster:
             v = (az + math.pi) * (self.n_bins / (2.0 * math.pi))
             b = torch.floor(v)
             frac = v - b
-            edge = torch.nonzero((frac < _EDGE) | (frac > 1.0 - _EDGE)).ravel().numpy()
+            margin = _EDGE_PER_BIN * self.n_bins
+            edge = torch.nonzero((frac < margin) | (frac > 1.0 - margin)).ravel().numpy()
             b = b.to(torch.int64).numpy()
         if len(edge):
             exact = np.arctan2(dir_y[edge], dir_x[edge]).astype(np.float64)
