@@ -148,13 +148,14 @@ def test_measurement_masses_and_config_errors():
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_bin_of_direction_is_bin_of_numpy_azimuth(dtype):
+@pytest.mark.parametrize("n_bins", [2650, 20000])
+def test_bin_of_direction_is_bin_of_numpy_azimuth(dtype, n_bins):
     """Directions next to bin edges too: torch's atan2 gives the bins, numpy's decides there."""
     grid = GridSpec(height=64, width=64, resolution=1 / 3)
-    caster = RayCaster(grid, SENSOR, 2650)
+    caster = RayCaster(grid, SENSOR, n_bins)
     rng = np.random.default_rng(5)
     n = 100_000
-    edge = -math.pi + rng.integers(0, 2651, n) * caster.bin_width
+    edge = -math.pi + rng.integers(0, n_bins + 1, n) * caster.bin_width
     az = edge + rng.normal(size=n) * rng.choice([1e-9, 1e-7, 1e-5, 1e-3], n)
     r = rng.uniform(0.1, 80.0, n)
     dir_x, dir_y = (r * np.cos(az)).astype(dtype), (r * np.sin(az)).astype(dtype)
