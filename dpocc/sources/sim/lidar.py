@@ -10,10 +10,10 @@ order = firing order); column ``c`` fires at ``t_frame + ((c + 0.5) / W - 0.5) *
 the column looking straight ahead fires at the frame timestamp, which is also the time of the
 frame's ``world_from_vehicle`` pose.
 
-Casting is vectorised over rays; the only Python loop is over primitives, each tested only
-against the contiguous block of columns and rows it can subtend (slab test for oriented
-boxes, quadratics for cylinders and ellipsoids). A per-pixel nearest-hit buffer makes the
-nearest surface win, so occlusion and shadows are exact.
+Casting is vectorised over rays and primitives: each primitive is tested only against the
+contiguous block of columns and rows it can subtend (slab test for oriented boxes, quadratics
+for cylinders and ellipsoids), the pixels of all blocks in large chunks, and per pixel the
+nearest surface wins, so occlusion and shadows are exact.
 """
 
 from __future__ import annotations
