@@ -35,6 +35,11 @@ from dpocc.eogm.grid import GridSpec
 
 __all__ = ["MeasurementConfig", "RayCaster", "measurement_masses"]
 
+_EDGE_PER_BIN = 1.5e-6
+"""Distance to a bin edge, in bins per bin of the circle, within which
+:meth:`RayCaster.bin_of_direction` asks numpy's azimuth (4e-3 bins at 2650 bins: four times
+its float32 estimate's error bound, which grows with the bin count)."""
+
 
 class RayCaster:
     """Free space along rays from a fixed sensor position (see the module docstring).
@@ -69,6 +74,34 @@ class RayCaster:
         """``(N,)`` int64 bin of each azimuth (radians, any range)."""
         a = np.asarray(azimuth, dtype=np.float64)
         b = np.floor((a + math.pi) / self.bin_width).astype(np.int64)
+        if b.size and (b.min() < 0 or b.max() >= self.n_bins):
+            b = np.mod(b, self.n_bins)
+        return b
+
+    def bin_of_direction(self, dir_x: np.ndarray, dir_y: np.ndarray) -> np.ndarray:
+        """``(N,)`` int64 bin of the azimuth ``atan2(dir_y, dir_x)``: bit for bit
+        ``bin_of(np.arctan2(dir_y, dir_x))`` in the arrays' precision (float32 or float64).
+
+        numpy's ``arctan2`` calls the C library once per element (about 28 ns); torch's is
+        vectorised, and each is within 1-2 ulp of the true azimuth. The bins come from
+        torch's azimuths in float32, ``floor((az + pi) * n_bins / (2 pi))``, which lies within
+        about 1e-3 bins of ``(a + pi) / bin_width`` for numpy's azimuth ``a`` at 2650 bins (4
+        ulp between the two azimuths, 4e-4 bins; the float32 constants and roundings, 4e-4;
+        both in proportion to the bin count); where it lies within
+        ``_EDGE_PER_BIN * n_bins`` bins of an integer, numpy's azimuth and formula decide.
+        """
+        dir_x, dir_y = np.asarray(dir_x), np.asarray(dir_y)
+        with torch.no_grad():
+            az = torch.atan2(torch.from_numpy(dir_y), torch.from_numpy(dir_x)).float()
+            v = (az + math.pi) * (self.n_bins / (2.0 * math.pi))
+            b = torch.floor(v)
+            frac = v - b
+            margin = _EDGE_PER_BIN * self.n_bins
+            edge = torch.nonzero((frac < margin) | (frac > 1.0 - margin)).ravel().numpy()
+            b = b.to(torch.int64).numpy()
+        if len(edge):
+            exact = np.arctan2(dir_y[edge], dir_x[edge]).astype(np.float64)
+            b[edge] = np.floor((exact + math.pi) / self.bin_width).astype(np.int64)
         if b.size and (b.min() < 0 or b.max() >= self.n_bins):
             b = np.mod(b, self.n_bins)
         return b
@@ -124,11 +157,17 @@ class RayCaster:
         Returns:
             ``(H, W)`` bool free cells (occupied cells are never free).
         """
+        return self.free_cells_of_bins(occupied, self.bin_of(ray_azimuth), ray_reach)
+
+    def free_cells_of_bins(
+        self, occupied: np.ndarray, ray_bin: np.ndarray, ray_reach: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`free_cells` of rays given by their bins (``(N,)`` int64, :meth:`bin_of`)."""
         g = self.grid
         occ = np.asarray(occupied, dtype=bool).ravel()
         if occ.size != g.height * g.width:
             raise ValueError(f"occupied must be {g.shape}, got shape {np.shape(occupied)}")
-        bins = torch.from_numpy(self.bin_of(ray_azimuth))
+        bins = torch.from_numpy(np.ascontiguousarray(ray_bin, dtype=np.int64))
         reach_t = torch.from_numpy(np.ascontiguousarray(ray_reach, dtype=np.float64))
         reach = torch.zeros(self.n_bins, dtype=torch.float64)
         reach.scatter_reduce_(0, bins, reach_t, "amax")
