@@ -16,6 +16,9 @@ cells (``M_d = 1`` in the target frame):
   prong predicted the target's dynamic eOGM exactly (the static prong's prediction fused with
   it): what Dempster's rule leaves of a perfect dynamic prong where the static prong predicts
   the road ahead of a moving object as free;
+* ``dynamic_mass_ratio``: the dynamic prong's total m(O) over the whole grid divided by the
+  target's dynamic m(O) (1 for a prong that moves the objects' mass without losing any; below 1
+  for one that fades them, which ``L_d``'s sum of absolute errors rewards over a wrong move);
 * ``loss_full`` and ``loss_dynamic``: the loss terms ``L_f`` and ``L_d``
   (:func:`dpocc.losses.forecast_loss`), window means.
 
@@ -42,6 +45,7 @@ PRONG_SIGNALS = (
     "target_p_occupied",
     "oracle_conflict",
     "oracle_p_occupied",
+    "dynamic_mass_ratio",
     "loss_full",
     "loss_dynamic",
 )
@@ -56,6 +60,7 @@ class ProngDiagnostics:
     def reset(self) -> None:
         self._cells = 0.0
         self._windows = 0
+        self._target_mass = 0.0
         self._sums = dict.fromkeys(PRONG_SIGNALS, 0.0)
 
     @torch.no_grad()
@@ -104,6 +109,8 @@ class ProngDiagnostics:
         oracle, k = combine(pred.static[:, s].float(), dyn_target, return_conflict=True)
         add["oracle_conflict"] += on_dynamic(k)
         add["oracle_p_occupied"] += on_dynamic(pignistic(oracle))
+        add["dynamic_mass_ratio"] += float(dyn_pred[:, :, 0].sum())
+        self._target_mass += float(dyn_target[:, :, 0].sum())
         b = masses.shape[0]
         add["loss_full"] += float(losses["loss_full"]) * b
         add["loss_dynamic"] += float(losses["loss_dynamic"]) * b
@@ -116,6 +123,8 @@ class ProngDiagnostics:
         out: dict[str, float] = {}
         for name, total in self._sums.items():
             per = self._windows if name.startswith("loss") else self._cells
+            if name == "dynamic_mass_ratio":
+                per = self._target_mass
             out[name] = total / per if per else float("nan")
         out["dynamic_cells"] = self._cells
         return out

@@ -47,6 +47,8 @@ def test_signals_on_a_hand_computed_window():
     # teacher forcing: persistence of frames 0 and 1 (0.2, 0.8) against 0.8, 0.6
     assert out["dynamic_persistence_error"] == pytest.approx((0.6 + 0.2) / 2)
     assert out["conflict"] == pytest.approx(0.25)
+    # the prong's m(O) over the grid (0.5 in each frame) against the target's (0.8 + 0.6)
+    assert out["dynamic_mass_ratio"] == pytest.approx(1.0 / 1.4)
     # fused m(O) = 0.4, m(F) = 0: p(O) = 0.2 + 0.5 = 0.7
     assert out["fused_p_occupied"] == pytest.approx(0.7)
     assert out["target_p_occupied"] == pytest.approx((0.9 + 0.8) / 2)

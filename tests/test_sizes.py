@@ -39,16 +39,21 @@ def test_default_size_is_the_paper_config_unchanged(model):
     own = OmegaConf.to_container(OmegaConf.load(CONF / "model" / f"{model}.yaml"))
     assert _model([f"model={model}"]) == own
     assert _model([f"model={model}", "size=paper"]) == own
-    # an experiment's settings still land on top of the size
-    assert _model(["experiment=demo", f"model={model}"]) == {**own, "checkpoint": False}
+    # the command line still lands on top of the size
+    assert _model([f"model={model}", "size=demo", "model.checkpoint=true"])["checkpoint"] is True
 
 
 # The networks `make demo` trained (experiments/demo/README.md, 0.21M / 0.14M / 0.04M / 0.12M),
 # set through dpocc/conf/pipeline/demo.yaml's model_overrides before the size group existed.
 DEMO_OVERRIDES = {
     "double_prong": ["model.static_stack_sizes=[2,16,32]", "model.dynamic_stack_sizes=[2,16]"],
-    "mim": ["model.hidden_channels=8", "model.height=null", "model.width=null"],
-    "predrnnpp": ["model.hidden_channels=8", "model.kernel_size=3"],
+    "mim": [
+        "model.hidden_channels=8",
+        "model.height=null",
+        "model.width=null",
+        "model.checkpoint=false",
+    ],
+    "predrnnpp": ["model.hidden_channels=8", "model.kernel_size=3", "model.checkpoint=false"],
     "prednet": ["model.stack_sizes=[2,16,24]"],
 }
 DEMO_COUNTS = {"double_prong": 212_156, "mim": 135_546, "predrnnpp": 38_282, "prednet": 120_526}
