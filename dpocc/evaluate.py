@@ -10,7 +10,9 @@ nothing is retyped. Evaluation is recursive, as in the paper's Table I (docs/dec
 "Evaluation protocol"): 5 input frames and 15 predicted, unless ``--extrap-start`` says otherwise.
 The double prong's fusion is renormalized. Results go to ``RUN_DIR/eval/<split>_metrics.json`` and
 ``.csv``: per-step and averaged MSE, dynamic MSE, dynamic-cell MSE and IS, each with its standard
-error.
+error. Beside each ``<split>_metrics.json`` goes ``<split>_windows.npz``: every window's value of
+every metric at every predicted step, with the window's segment and first frame
+(:mod:`dpocc.paired`), from which ``python -m dpocc.report`` computes paired differences.
 """
 
 from __future__ import annotations
@@ -25,17 +27,52 @@ import hydra
 import lightning as L
 from omegaconf import OmegaConf
 
-from dpocc import rundir
+from dpocc import paired, rundir
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import OccupancyForecaster
-from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch
+from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch, window_values
 from dpocc.precision import resolve_precision
 from dpocc.quiet import quiet_lightning
 from dpocc.rundir import find_checkpoint
 
-__all__ = ["evaluate_baseline", "evaluate_run", "main"]
+__all__ = ["WindowIds", "evaluate_baseline", "evaluate_run", "main", "write_windows"]
 
 PAPER_EXTRAP_START = 5  # 5 input frames, 15 predicted (docs/decisions.md, "Window length")
+
+
+class WindowIds(L.Callback):
+    """Records the identity (``segment``, ``start``) of every test window, in batch order: the
+    order in which a test metric set built with ``record_windows=True`` records their values
+    (one process; the test loader is sequential)."""
+
+    def __init__(self) -> None:
+        self.segments: list[str] = []
+        self.starts: list[int] = []
+
+    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
+        self.segments += [str(s) for s in batch["segment"]]
+        self.starts += [int(s) for s in batch["start"]]
+
+
+def write_windows(
+    path: Path,
+    segments: list[str],
+    starts: list[int],
+    metrics: Any,
+    meta: dict[str, Any],
+) -> None:
+    """Write the per-window values recorded by ``metrics`` (a :func:`metric_set` with
+    ``record_windows=True``) and the windows' identities to ``path`` atomically, and clear
+    the recording."""
+    values = window_values(metrics)
+    n = len(starts)
+    if any(v.shape[0] != n for v in values.values()):
+        raise RuntimeError(
+            f"{n} window identities for {[v.shape[0] for v in values.values()]} recorded windows"
+        )
+    paired.save_windows(path, segments, starts, values, meta)
+    for name in METRIC_NAMES:
+        metrics[name].clear_windows()
 
 
 def _write_csv(path: Path, results: dict[str, Any], step_seconds: float) -> None:
@@ -79,7 +116,9 @@ def evaluate_run(
 
     Returns:
         ``{"run_dir", "checkpoint", "model", "parameters", "split", "extrap_start", metric: {...}}``
-        with, per metric, ``mean``, ``se``, ``per_step``, ``per_step_se``, ``count``.
+        with, per metric, ``mean``, ``se``, ``per_step``, ``per_step_se``, ``count``. Written to
+        ``RUN_DIR/eval/<split>_metrics.json`` and ``.csv``, and each window's values at each
+        step to ``<split>_windows.npz`` (:mod:`dpocc.paired`).
     """
     run_dir = Path(run_dir)
     cfg_path = run_dir / rundir.CONFIG
@@ -93,6 +132,8 @@ def evaluate_run(
     ckpt = find_checkpoint(run_dir, checkpoint)
     module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
     module.configure_evaluation(extrap_start)
+    module.test_metrics = metric_set(module.horizon, record_windows=True)
+    ids = WindowIds()
     overrides: dict[str, Any] = {"num_workers": 0}
     if data_root is not None:
         overrides["root"] = data_root
@@ -106,6 +147,7 @@ def evaluate_run(
         logger=False,
         enable_checkpointing=False,
         enable_model_summary=False,
+        callbacks=[ids],
         precision=precision
         or (
             resolve_precision(cfg.trainer.get("precision", "32-true"), accelerator)
@@ -131,6 +173,11 @@ def evaluate_run(
     }
     out = run_dir / rundir.EVAL
     out.mkdir(exist_ok=True)
+    meta = {k: results[k] for k in ("model", "split", "extrap_start", "checkpoint")}
+    # the windows first: a stop before the JSON leaves them unlike it, which the report refuses
+    write_windows(
+        paired.windows_path(out, split), ids.segments, ids.starts, module.test_metrics, meta
+    )
     (out / f"{split}_metrics.json").write_text(json.dumps(results, indent=2))
     _write_csv(out / f"{split}_metrics.csv", metrics, step_seconds)
     return results
@@ -155,7 +202,8 @@ def evaluate_baseline(
     Args:
         name: a key of :data:`dpocc.baselines.BASELINES`.
         data_root: dataset directory (``manifest.json``, format version 2).
-        out_dir: where ``<split>_metrics.json`` and ``.csv`` go (created).
+        out_dir: where ``<split>_metrics.json``, ``.csv`` and ``<split>_windows.npz`` (the
+            per-window values, :mod:`dpocc.paired`) go (created).
         split: ``test`` or ``val``.
         extrap_start: number of input frames (the paper: 5); the rest of each window is predicted.
         batch_size: windows per batch (does not change the results).
@@ -189,10 +237,14 @@ def evaluate_baseline(
         ds = torch.utils.data.Subset(ds, range(int(limit)))
     grid, options = options_from_manifest(manifest)
     fn = BASELINES[name]
-    metrics = metric_set(ds.sequence_length - extrap_start)
+    metrics = metric_set(ds.sequence_length - extrap_start, record_windows=True)
     loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
+    segments: list[str] = []
+    starts: list[int] = []
     with torch.no_grad():
         for batch in loader:
+            segments += [str(s) for s in batch["segment"]]
+            starts += [int(s) for s in batch["start"]]
             pred = fn(
                 batch["masses"], batch["poses"], grid, extrap_start, mask=batch["mask"], **options
             )
@@ -211,6 +263,8 @@ def evaluate_baseline(
         **res,
     }
     out.mkdir(parents=True, exist_ok=True)
+    meta = {k: results[k] for k in ("model", "split", "extrap_start")}
+    write_windows(paired.windows_path(out, split), segments, starts, metrics, meta)
     (out / f"{split}_metrics.json").write_text(json.dumps(results, indent=2))
     _write_csv(out / f"{split}_metrics.csv", res, step_seconds)
     return results

@@ -50,6 +50,7 @@ __all__ = [
     "metric_set",
     "occupancy_mse",
     "score_batch",
+    "window_values",
 ]
 
 OCCUPIED_THRESHOLD = 0.85
@@ -563,6 +564,12 @@ class _PerStepMetric(Metric):
     ``window_total_sq``, ``window_count``. Subclasses implement :meth:`_frame_values` returning
     ``(B, T)`` float64; NaN values (e.g. an empty mask) are left out of their step's count and of
     their window's mean.
+
+    With ``record_windows=True`` every update also keeps its ``(B, T)`` float64 values on the
+    CPU, in update order, outside the torchmetrics states: :meth:`compute` and :meth:`reset`
+    leave them, :meth:`windows` returns them and :meth:`clear_windows` drops them. They are not
+    gathered across processes (a single-process evaluation records every window; the paired
+    statistics of :mod:`dpocc.paired` read them).
     """
 
     is_differentiable = False
@@ -571,11 +578,13 @@ class _PerStepMetric(Metric):
     needs_mask: ClassVar[bool] = False
     checks_values_first: ClassVar[bool] = True  # False: _frame_values checks the values
 
-    def __init__(self, horizon: int, **kwargs: Any) -> None:
+    def __init__(self, horizon: int, *, record_windows: bool = False, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
             raise ValueError(f"horizon must be a positive int (predicted steps T), got {horizon!r}")
         self.horizon = int(horizon)
+        self.record_windows = bool(record_windows)
+        self._recorded: list[torch.Tensor] = []
         zeros = torch.zeros(self.horizon, dtype=torch.float64)
         self.add_state("total", default=zeros.clone(), dist_reduce_fx="sum")
         self.add_state("total_sq", default=zeros.clone(), dist_reduce_fx="sum")
@@ -613,6 +622,8 @@ class _PerStepMetric(Metric):
         with torch.no_grad():
             values = self._frame_values(target.detach(), pred.detach(), mask)
             values = values.to(device=self.total.device, dtype=torch.float64)
+            if self.record_windows:
+                self._recorded.append(values.detach().cpu().clone())
             ok = ~torch.isnan(values)
             v = torch.where(ok, values, 0.0)
             self.total += v.sum(dim=0)
@@ -624,6 +635,20 @@ class _PerStepMetric(Metric):
             self.window_total += window[has].sum()
             self.window_total_sq += (window[has] ** 2).sum()
             self.window_count += has.sum()
+
+    def windows(self) -> np.ndarray:
+        """The recorded values, one row per window in update order: ``(N, T)`` float64 (in
+        the metric's unit), NaN where the metric is undefined (an empty mask); ``(0, T)``
+        before any update. Needs ``record_windows=True``."""
+        if not self.record_windows:
+            raise RuntimeError(f"{type(self).__name__} was built without record_windows=True")
+        if not self._recorded:
+            return np.zeros((0, self.horizon), dtype=np.float64)
+        return torch.cat(self._recorded).numpy().astype(np.float64, copy=False)
+
+    def clear_windows(self) -> None:
+        """Drop the recorded per-window values."""
+        self._recorded = []
 
     def _wrap_compute(self, compute: Callable[[], dict[str, torch.Tensor]]) -> Callable:
         # torchmetrics squeezes one-element results to 0-d; keep per-step entries (T,) even
@@ -739,16 +764,24 @@ class ImageSimilarity(_PerStepMetric):
 METRIC_NAMES = ("mse", "dynamic_mse", "dynamic_cell_mse", "is")
 
 
-def metric_set(horizon: int) -> torch.nn.ModuleDict:
-    """The evaluation metrics (:data:`METRIC_NAMES`) over ``horizon`` predicted steps."""
+def metric_set(horizon: int, *, record_windows: bool = False) -> torch.nn.ModuleDict:
+    """The evaluation metrics (:data:`METRIC_NAMES`) over ``horizon`` predicted steps; with
+    ``record_windows`` each keeps every window's per-step values (:func:`window_values`)."""
+    rec = {"record_windows": record_windows}
     return torch.nn.ModuleDict(
         {
-            "mse": OccupancyMSE(horizon),
-            "dynamic_mse": DynamicMSE(horizon),
-            "dynamic_cell_mse": DynamicCellMSE(horizon),
-            "is": ImageSimilarity(horizon),
+            "mse": OccupancyMSE(horizon, **rec),
+            "dynamic_mse": DynamicMSE(horizon, **rec),
+            "dynamic_cell_mse": DynamicCellMSE(horizon, **rec),
+            "is": ImageSimilarity(horizon, **rec),
         }
     )
+
+
+def window_values(metrics: torch.nn.ModuleDict) -> dict[str, np.ndarray]:
+    """Per metric name (:data:`METRIC_NAMES`), the recorded ``(N, T)`` float64 values of a
+    :func:`metric_set` built with ``record_windows=True`` (NaN where undefined)."""
+    return {name: metrics[name].windows() for name in METRIC_NAMES}
 
 
 def _to_float(x: Any) -> float:

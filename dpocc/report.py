@@ -41,7 +41,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from dpocc import rundir
+from dpocc import paired, rundir
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.errors import ConfigError, one_line_errors
@@ -102,13 +102,18 @@ def load_results(
     Each result gains a ``label`` and ``baseline`` (whether it is a baseline). A network's label
     is its display name, the overrides that tell its run apart from the other networks' and its
     training stage, e.g. ``PredNet, alpha=10, stage 2`` (:func:`dpocc.labels.run_labels`); a
-    baseline's is its name, with its directory's name when two baselines share one.
+    baseline's is its name, with its directory's name when two baselines share one. Each also
+    gains ``windows``, its per-window values (:class:`dpocc.paired.WindowValues`, from
+    ``<split>_windows.npz`` beside its JSON, checked against it) or None for results written
+    without them, and ``group``, its configuration (:func:`dpocc.paired.config_key`: runs that
+    differ only in their seed share one).
     """
     results = []
     for run, is_baseline in [*((r, False) for r in runs), *((b, True) for b in baselines)]:
         path = _result_path(Path(run), split, is_baseline)
         res = json.loads(path.read_text())
         res["run_dir"] = str(run)
+        res["windows"] = _windows_of(path, split, res)
         res["baseline"] = res.get("model") in BASELINES and not res.get("checkpoint")
         if is_baseline and not res["baseline"]:
             raise ConfigError(
@@ -119,12 +124,14 @@ def load_results(
     descriptions = [
         describe_run(r["run_dir"], DISPLAY_NAMES.get(r["model"]) or r["model"]) for r in networks
     ]
-    for r, label in zip(networks, run_labels(descriptions), strict=True):
+    for r, label, d in zip(networks, run_labels(descriptions), descriptions, strict=True):
         r["label"] = label
+        r["group"] = paired.config_key(d.name, d.stage, d.overrides)
     bases = [r for r in results if r["baseline"]]
     names = [BASELINE_NAMES[r["model"]] for r in bases]
     for r, name in zip(bases, names, strict=True):
         r["label"] = name if names.count(name) == 1 else f"{name} ({Path(r['run_dir']).name})"
+        r["group"] = ("baseline", r["model"], r["run_dir"])
     rank = {m: i for i, m in enumerate(ORDER)}
     base_rank = {m: i for i, m in enumerate(BASELINES)}
 
@@ -134,6 +141,17 @@ def load_results(
         return (0, rank.get(r["model"], len(ORDER)), r["label"])
 
     return sorted(results, key=key)
+
+
+def _windows_of(path: Path, split: str, res: dict[str, Any]) -> paired.WindowValues | None:
+    """The per-window values beside the results file ``path``, checked against ``res``; None
+    when there are none (results written before dpocc kept them)."""
+    wpath = paired.windows_path(path.parent, split)
+    if not wpath.is_file():
+        return None
+    windows = paired.load_windows(wpath)
+    paired.check_results(windows, res, str(path))
+    return windows
 
 
 def _pm(metric: dict[str, Any], scale: float, digits: int = 2) -> str:
@@ -153,24 +171,104 @@ def _window_se(result: dict[str, Any], key: str, scale: float) -> float | None:
     return None if se is None else se * scale
 
 
+# The paired differences of Table I (dpocc.paired): metric, title, scale, scale's name.
+PAIRED_COLUMNS = (
+    ("mse", "MSE", 1e2, "×1e-2"),
+    ("dynamic_mse", "dynamic MSE", 1e3, "×1e-3"),
+    ("is", "IS", 1.0, ""),
+)
+
+
+def _scale_suffix(scale_name: str) -> str:
+    return f"_x{scale_name[1:]}" if scale_name else ""
+
+
+def paired_notes(comparison: paired.Comparison, split: str = "test") -> list[str]:
+    """The footnote lines of a table's paired-difference columns (Markdown)."""
+    c = comparison
+    titles = {m: t for m, t, _, _ in PAIRED_COLUMNS}
+    notes = []
+    if c.windows:
+        best = ", ".join(
+            f"{titles.get(m, m)}: {label or 'none'}" for m, label in c.best_baseline.items()
+        )
+        notes.append(
+            f"Δ vs ref: paired difference to the reference row, {c.reference or 'none'} "
+            f"(`ref`); Δ vs best baseline: to the no-skill baseline with the lowest value of "
+            f"that metric ({best}). Each ± is the paired standard error over the {c.windows} "
+            f"{split} windows (per window, the mean over the steps of the difference; "
+            'docs/metrics.md, "Paired differences"). **Bold**: resolved, |Δ| > 2 SE. '
+            "Negative: lower (better) than the row it is compared with."
+        )
+    if any(k > 1 for k in c.seeds):
+        notes.append(
+            "Rows that differ only in their seed are one configuration: each window's values "
+            "are averaged over its seeds before the difference, so those rows show the same Δ "
+            f"(seeds per row: {', '.join(str(k) for k in c.seeds)})."
+        )
+    if c.missing:
+        notes.append(
+            f"No Δ for {', '.join(c.missing) if c.windows else 'any row'}: no per-window "
+            f"values (`{split}_windows.npz`) beside the results, written before dpocc kept "
+            "them; `python -m dpocc.evaluate` again gives them."
+        )
+    if c.windows and c.reference is None:
+        notes.append("No Δ vs ref: no network row has per-window values.")
+    return notes
+
+
 def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
     """Write ``table1.md`` / ``table1.csv``; return the Markdown.
 
     The ``±`` of the Markdown is the paper's: the standard error over the 15 predicted steps,
     which measures how the metric grows with the horizon. The CSV adds the sampling standard
-    error over the test windows (``*_window_se``), which shrinks with more windows."""
+    error over the test windows (``*_window_se``), which shrinks with more windows.
+
+    After the paper's columns, per metric, the paired difference (:mod:`dpocc.paired`) to the
+    reference row (the double prong) and to the best no-skill baseline, ± the paired standard
+    error over the windows, bold where resolved (|Δ| > 2 SE); a footnote says what they are and
+    which rows have none (results without per-window values). The CSV carries the same numbers
+    (``*_diff_ref*``, ``*_diff_baseline*``, ``*_resolved``)."""
+    metrics = [m for m, _, _, _ in PAIRED_COLUMNS]
+    comparison = paired.compare(
+        [{**r, "windows": r.get("windows"), "group": r.get("group", r["label"])} for r in results],
+        metrics,
+    )
+    shown = bool(comparison.windows)  # no row with per-window values: no Δ columns
+    paired_head = "".join(
+        f" Δ {title} vs ref {unit} | Δ {title} vs best baseline {unit} |".replace("  ", " ")
+        for _, title, _, unit in (PAIRED_COLUMNS if shown else ())
+    )
     head = (
         "| model | params | MSE ×1e-2 | dynamic MSE ×1e-3 | IS | paper MSE ×1e-2 | "
-        "paper dynamic MSE ×1e-3 | paper IS |\n|---|---|---|---|---|---|---|---|\n"
+        "paper dynamic MSE ×1e-3 | paper IS |"
+        + paired_head
+        + "\n|---|---|---|---|---|---|---|---|"
+        + "---|" * (2 * len(PAIRED_COLUMNS) * shown)
+        + "\n"
     )
     rows, csv_rows = [], []
-    for r in results:
+    for i, r in enumerate(results):
         paper = PAPER_TABLE.get(r["model"], ("", None, None, None))
         paper_cells = [f"{v:.2f}" if v is not None else "" for v in paper[1:]]
+        diff_cells = []
+        diff_csv: list[Any] = []
+        for m, _, scale, _ in PAIRED_COLUMNS:
+            to_ref, to_base = comparison.to_reference[i][m], comparison.to_baseline[i][m]
+            diff_cells += [
+                paired.format_difference(to_ref, scale),
+                paired.format_difference(to_base, scale),
+            ]
+            diff_csv += [
+                *paired.csv_difference(to_ref, scale),
+                *paired.csv_difference(to_base, scale),
+                comparison.best_baseline[m] or "",
+            ]
         rows.append(
             f"| {r['label']} | {_params(r['parameters'])} | {_pm(r['mse'], 1e2)} | "
             f"{_pm(r['dynamic_mse'], 1e3)} | {_pm(r['is'], 1.0)} | "
             + " | ".join(paper_cells)
+            + "".join(f" | {cell}" for cell in (diff_cells if shown else ()))
             + " |"
         )
         csv_rows.append(
@@ -185,10 +283,24 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 r["is"]["se"],
                 *paper[1:],
                 *(_window_se(r, key, scale) for key, scale in WINDOW_SE_COLUMNS),
+                comparison.reference or "",
+                comparison.seeds[i],
+                *diff_csv,
             ]
         )
-    md = head + "\n".join(rows) + "\n"
+    notes = paired_notes(comparison)
+    md = head + "\n".join(rows) + "\n" + "".join(f"\n{note}\n" for note in notes)
     (out_dir / "table1.md").write_text(md)
+    paired_csv_head = []
+    for m, _, _, unit in PAIRED_COLUMNS:
+        sfx = _scale_suffix(unit)
+        for other in ("ref", "baseline"):
+            paired_csv_head += [
+                f"{m}_diff_{other}{sfx}",
+                f"{m}_diff_{other}_se{sfx}",
+                f"{m}_diff_{other}_resolved",
+            ]
+        paired_csv_head.append(f"{m}_best_baseline")
     with (out_dir / "table1.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
@@ -207,6 +319,9 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 "mse_window_se_x1e-2",
                 "dynamic_mse_window_se_x1e-3",
                 "is_window_se",
+                "reference",
+                "seeds",
+                *paired_csv_head,
             ]
         )
         w.writerows(csv_rows)

@@ -81,6 +81,11 @@ def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_data
     assert not torch.allclose(evaluated, raw.masses[:, 5:], atol=1e-6)
 
 
+def _table_lines(md: str) -> list[str]:
+    """The lines of the table of a ``table1.md``, without its footnotes."""
+    return md.strip().split("\n\n")[0].splitlines()
+
+
 def _fake_run(root: Path, model: str, params: int, scale: float, baseline: bool = False) -> Path:
     run = root / model
     (run / "eval").mkdir(parents=True)
@@ -118,8 +123,10 @@ def test_table_and_curves_from_fake_runs(tmp_path):
     results = load_results(runs)
     assert [r["label"] for r in results] == ["Double-prong", "PredNet"]  # the paper's order
     md = table1(results, tmp_path)
-    lines = md.strip().splitlines()
+    lines = _table_lines(md)
     assert len(lines) == 4
+    # results without per-window values: no paired columns, and a footnote says why
+    assert "Δ" not in lines[0] and "No Δ for any row: no per-window values" in md
     # mean of 3.0 * (1 + 0.1 k), k < 15, is 3.0 * 1.7 = 5.1 (x1e-2 for MSE), SE 1 % of it
     assert "| Double-prong | 1.88M | 5.10 ± 0.05 | 5.10 ± 0.05 | 5.10 ± 0.05 |" in lines[2]
     assert f"{PAPER_TABLE['DoubleProng'][1]:.2f}" in lines[2]
@@ -141,7 +148,7 @@ def test_table_and_curves_with_baseline_rows(tmp_path):
     assert [r["baseline"] for r in results] == [False, True, True, True]
     # A baseline directory among the runs is recognised by its layout.
     assert [r["label"] for r in load_results([*runs, bases[1]])] == ["Double-prong", "Persistence"]
-    lines = table1(results, tmp_path).strip().splitlines()
+    lines = _table_lines(table1(results, tmp_path))
     assert len(lines) == 2 + 4
     # mean of 4.0 * (1 + 0.1 k) over 15 steps is 4.0 * 1.7 = 6.8; no paper values.
     assert lines[3] == "| Persistence | 0 | 6.80 ± 0.07 | 6.80 ± 0.07 | 6.80 ± 0.07 |  |  |  |"
@@ -242,7 +249,7 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
         bases.append(tmp_path / "baselines" / name)
     out = tmp_path / "report"
     report_main([str(prednet), "--baselines", *map(str, bases), "--out", str(out)])
-    table = (out / "table1.md").read_text().strip().splitlines()
+    table = _table_lines((out / "table1.md").read_text())
     assert [line.split(" | ")[0] for line in table[2:]] == [
         "| PredNet, stage 2",  # the run's training stage is part of its label
         "| Persistence",
