@@ -405,8 +405,9 @@ def _difference(
 
 
 def format_difference(d: PairedDifference | str | None, scale: float) -> str:
-    """A Markdown cell: ``+0.12 ± 0.03`` (the SE to two significant digits), in bold when
-    resolved; ``ref`` for the row itself; empty without per-window values."""
+    """A Markdown cell: ``+0.12 ± 0.03`` (2 to 4 decimals, enough for two significant digits
+    of the SE), in bold when resolved; ``ref`` for the row itself; empty without per-window
+    values."""
     if d is None:
         return ""
     if isinstance(d, str):
@@ -415,9 +416,10 @@ def format_difference(d: PairedDifference | str | None, scale: float) -> str:
         return ""
     if not math.isfinite(d.se):
         return f"{d.mean * scale:+.2f} ± ?"
-    se = d.se * scale
-    digits = 2 if se <= 0 else min(6, max(2, 1 - math.floor(math.log10(se))))
-    text = f"{d.mean * scale:+.{digits}f} ± {se:.{digits}f}"
+    se, mean = d.se * scale, d.mean * scale
+    tiny = se <= 1e-12 * (abs(mean) + 1.0)  # rounding noise of a constant offset
+    digits = 2 if tiny else min(4, max(2, 1 - math.floor(math.log10(se))))
+    text = f"{mean:+.{digits}f} ± {se:.{digits}f}"
     return f"**{text}**" if d.resolved else text
 
 

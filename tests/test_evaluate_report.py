@@ -12,7 +12,7 @@ import torch
 from omegaconf import OmegaConf
 from test_train import SMALL, compose_train
 
-from dpocc import evidential
+from dpocc import evidential, paired
 from dpocc.evaluate import evaluate_baseline, evaluate_run
 from dpocc.evaluate import main as evaluate_main
 from dpocc.forecaster import OccupancyForecaster
@@ -58,6 +58,13 @@ def test_evaluation_equals_the_runs_own_test_step(trained_runs):
             assert evaluated[name]["per_step"] == pytest.approx(trained[name]["per_step"], rel=1e-6)
         assert len(evaluated["mse"]["per_step"]) == 3  # frames 5, 6, 7 of 8
         assert (run / "eval" / "test_metrics.csv").read_text().count("\n") == 3 + 2
+        # every window's values, with its identity, beside the JSON
+        windows = paired.load_windows(run / "eval" / "test_windows.npz")
+        ds = ShardDataset(OmegaConf.load(run / "config.yaml").data.root, "test")
+        assert windows.identities() == [(str(s), int(t)) for s, t in ds.windows]
+        assert set(windows.values) == set(METRIC_NAMES)
+        assert all(v.shape == (len(ds), 3) for v in windows.values.values())
+        paired.check_results(windows, evaluated, "the evaluation")
 
 
 def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_dataset):
@@ -199,6 +206,10 @@ def test_baseline_evaluation_cli_writes_a_runs_keys(trained_runs, toy_dataset, t
         p = evidential.pignistic(ds[i]["masses"]).numpy().astype(np.float64)
         errors[i] = ((p[5:] - p[4]) ** 2).mean(axis=(1, 2))
     assert res["mse"]["per_step"] == pytest.approx(errors.mean(axis=0).tolist(), rel=1e-5)
+    windows = paired.load_windows(out / "test_windows.npz")  # each window at each step
+    assert windows.identities() == [(str(s), int(t)) for s, t in ds.windows]
+    np.testing.assert_allclose(windows.values["mse"], errors, rtol=1e-5)
+    assert windows.meta["model"] == "persistence" and windows.meta["extrap_start"] == 5
     assert res["mse"]["per_step"][2] > 0  # the scene moves: the test can fail
     # The toy ego stands still, so moving the last frame by its motion changes nothing.
     ego = evaluate_baseline("ego_persistence", toy_dataset, tmp_path / "ego")
@@ -258,6 +269,10 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
         "| Constant velocity",
     ]
     assert all(line.split(" | ")[1] == "0" for line in table[3:])
+    # every row has per-window values: paired columns, no row without them
+    md = (out / "table1.md").read_text()
+    assert "Δ MSE vs best baseline ×1e-2" in table[0] and "No Δ" not in md
+    assert "reference row, PredNet, stage 2" in md  # no double prong: the first network
     written = build_report([prednet], tmp_path / "r2", baselines=bases, sequences=[1])
     assert written["rows"] == [
         "PredNet, stage 2",
