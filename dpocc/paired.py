@@ -43,6 +43,7 @@ __all__ = [
     "check_results",
     "compare",
     "load_windows",
+    "notes",
     "paired_difference",
     "save_windows",
     "seed_average",
@@ -402,6 +403,40 @@ def _difference(
     if metric not in mine.values or metric not in theirs.values:
         return None
     return paired_difference(mine.values[metric], theirs.values[metric])
+
+
+def notes(comparison: Comparison, titles: Mapping[str, str], split: str = "test") -> list[str]:
+    """The footnote lines (Markdown) of a table's paired-difference columns; ``titles`` names
+    the metrics."""
+    c = comparison
+    lines = []
+    if c.windows:
+        best = ", ".join(
+            f"{titles.get(m, m)}: {label or 'none'}" for m, label in c.best_baseline.items()
+        )
+        lines.append(
+            f"Δ vs ref: paired difference to the reference row, {c.reference or 'none'} "
+            f"(`ref`); Δ vs best baseline: to the no-skill baseline with the lowest value of "
+            f"that metric ({best}). Each ± is the paired standard error over the {c.windows} "
+            f"{split} windows (per window, the mean over the steps of the difference; "
+            'docs/metrics.md, "Paired differences"). **Bold**: resolved, |Δ| > 2 SE. '
+            "Negative: lower (better) than the row it is compared with."
+        )
+    if any(k > 1 for k in c.seeds):
+        lines.append(
+            "Rows that differ only in their seed are one configuration: each window's values "
+            "are averaged over its seeds before the difference, so those rows show the same Δ "
+            f"(seeds per row: {', '.join(str(k) for k in c.seeds)})."
+        )
+    if c.missing:
+        lines.append(
+            f"No Δ for {', '.join(c.missing) if c.windows else 'any row'}: no per-window "
+            f"values (`{split}_windows.npz`) beside the results, written before dpocc kept "
+            "them; `python -m dpocc.evaluate` again gives them."
+        )
+    if c.windows and c.reference is None:
+        lines.append("No Δ vs ref: no network row has per-window values.")
+    return lines
 
 
 def format_difference(d: PairedDifference | str | None, scale: float) -> str:

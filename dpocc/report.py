@@ -183,40 +183,6 @@ def _scale_suffix(scale_name: str) -> str:
     return f"_x{scale_name[1:]}" if scale_name else ""
 
 
-def paired_notes(comparison: paired.Comparison, split: str = "test") -> list[str]:
-    """The footnote lines of a table's paired-difference columns (Markdown)."""
-    c = comparison
-    titles = {m: t for m, t, _, _ in PAIRED_COLUMNS}
-    notes = []
-    if c.windows:
-        best = ", ".join(
-            f"{titles.get(m, m)}: {label or 'none'}" for m, label in c.best_baseline.items()
-        )
-        notes.append(
-            f"Δ vs ref: paired difference to the reference row, {c.reference or 'none'} "
-            f"(`ref`); Δ vs best baseline: to the no-skill baseline with the lowest value of "
-            f"that metric ({best}). Each ± is the paired standard error over the {c.windows} "
-            f"{split} windows (per window, the mean over the steps of the difference; "
-            'docs/metrics.md, "Paired differences"). **Bold**: resolved, |Δ| > 2 SE. '
-            "Negative: lower (better) than the row it is compared with."
-        )
-    if any(k > 1 for k in c.seeds):
-        notes.append(
-            "Rows that differ only in their seed are one configuration: each window's values "
-            "are averaged over its seeds before the difference, so those rows show the same Δ "
-            f"(seeds per row: {', '.join(str(k) for k in c.seeds)})."
-        )
-    if c.missing:
-        notes.append(
-            f"No Δ for {', '.join(c.missing) if c.windows else 'any row'}: no per-window "
-            f"values (`{split}_windows.npz`) beside the results, written before dpocc kept "
-            "them; `python -m dpocc.evaluate` again gives them."
-        )
-    if c.windows and c.reference is None:
-        notes.append("No Δ vs ref: no network row has per-window values.")
-    return notes
-
-
 def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
     """Write ``table1.md`` / ``table1.csv``; return the Markdown.
 
@@ -288,7 +254,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 *diff_csv,
             ]
         )
-    notes = paired_notes(comparison)
+    notes = paired.notes(comparison, {m: t for m, t, _, _ in PAIRED_COLUMNS})
     md = head + "\n".join(rows) + "\n" + "".join(f"\n{note}\n" for note in notes)
     (out_dir / "table1.md").write_text(md)
     paired_csv_head = []

@@ -17,6 +17,14 @@ per stage in ``<job>/<stage>/``); its row is its last finished stage. Written to
 - ``sweep.png``: each metric against the swept value (validation and test, ± standard error,
   the baselines' test values as dashed lines); with several swept keys, against the job.
 
+After the test metrics, per metric, the paired difference on the test windows
+(:mod:`dpocc.paired`) of each row to the reference job (the first double-prong job, else the
+first job) and to the best baseline, ± its paired standard error, bold where resolved
+(|Δ| > 2 SE); jobs that differ only in their seed are averaged over their seeds first. A job's
+per-window values are ``<run>/test_windows.npz`` (its own test after training) or
+``<run>/eval/test_windows.npz`` (``python -m dpocc.evaluate``); a job without them has no Δ,
+as the footnote under the table says. ``sweep.csv`` has the same numbers, unscaled.
+
 A job without a finished run is listed on the console and left out.
 """
 
@@ -36,7 +44,7 @@ import matplotlib.pyplot as plt
 from matplotlib.ticker import NullFormatter, ScalarFormatter
 from omegaconf import OmegaConf
 
-from dpocc import rundir
+from dpocc import paired, rundir
 from dpocc.errors import ConfigError
 from dpocc.labels import STAGE_NAMES, describe_run, varying_keys
 
@@ -86,11 +94,27 @@ def find_jobs(sweep_dir: str | Path) -> tuple[list[tuple[Path, Path]], list[Path
     return finished, unfinished
 
 
-def _test_results(run: Path, summary: dict[str, Any]) -> dict[str, Any] | None:
+def _test_results(
+    run: Path, summary: dict[str, Any]
+) -> tuple[dict[str, Any] | None, paired.WindowValues | None]:
+    """The job's test results and their per-window values (None where not kept): the
+    run's own test (``metrics.json``, windows in ``<run>/test_windows.npz``), else ``python -m
+    dpocc.evaluate``'s (``eval/test_metrics.json``, ``eval/test_windows.npz``)."""
     if summary.get("test"):
-        return summary["test"]
+        return summary["test"], _windows(paired.windows_path(run), summary["test"], run)
     evaluated = rundir.eval_metrics(run, "test")
-    return json.loads(evaluated.read_text()) if evaluated.is_file() else None
+    if not evaluated.is_file():
+        return None, None
+    res = json.loads(evaluated.read_text())
+    return res, _windows(paired.windows_path(evaluated.parent), res, evaluated)
+
+
+def _windows(path: Path, res: dict[str, Any], source: Path) -> paired.WindowValues | None:
+    if not path.is_file():
+        return None
+    windows = paired.load_windows(path)
+    paired.check_results(windows, res, str(source))
+    return windows
 
 
 def _pm(metric: dict[str, Any] | None, scale: float) -> str:
@@ -181,22 +205,33 @@ def sweep_report(
                 "description": describe_run(run, name),
                 "summary": summary,
                 "val": summary.get("val_best") or summary.get("val"),
-                "test": _test_results(run, summary),
             }
         )
+        rows[-1]["test"], rows[-1]["windows"] = _test_results(run, summary)
     keys = varying_keys([r["description"] for r in rows])
     base_rows = _baselines([Path(r["run_dir"]) for r in rows], out, baselines)
+    comparison = _compare(rows, base_rows, out)
+    shown = bool(comparison.windows)  # no row with per-window values: no Δ columns
 
     head = ["job", *keys, "model", "stage", "params", "epochs"]
     for split in ("val", "test"):
         head += [f"{split} {title}" for _, title, _ in SWEEP_METRICS]
+    for _, title, _ in SWEEP_METRICS if shown else ():
+        name, _, unit = title.partition(" ×")
+        unit = f" ×{unit}" if unit else ""
+        head += [f"Δ test {name} vs ref{unit}", f"Δ test {name} vs best baseline{unit}"]
     md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     csv_head = ["job", *keys, "model", "stage", "parameters", "epochs"]
     for split in ("val", "test"):
         for metric, _, _ in SWEEP_METRICS:
             csv_head += [f"{split}_{metric}", f"{split}_{metric}_se", f"{split}_{metric}_window_se"]
+    csv_head += ["test_reference", "test_seeds"]
+    for metric, _, _ in SWEEP_METRICS:
+        for other in ("ref", "baseline"):
+            csv_head += [f"test_{metric}_diff_{other}{s}" for s in ("", "_se", "_resolved")]
+        csv_head.append(f"test_{metric}_best_baseline")
     csv_rows = []
-    for r in rows:
+    for i, r in enumerate(rows):
         s, d = r["summary"], r["description"]
         values = [d.overrides.get(k, "") for k in keys]
         cells = [r["job"], *values, d.name, STAGE_NAMES.get(d.stage or "", d.stage or "")]
@@ -207,9 +242,10 @@ def sweep_report(
                 res = (r[split] or {}).get(metric)
                 cells.append(_pm(res, scale))
                 line += [(res or {}).get(k) for k in ("mean", "se", "window_se")]
+        _paired_cells(comparison, i, cells, line, shown)
         md.append("| " + " | ".join(map(str, cells)) + " |")
         csv_rows.append(line)
-    for b in base_rows:
+    for i, b in enumerate(base_rows, start=len(rows)):
         cells = ["", *([""] * len(keys)), BASELINE_NAMES[b["name"]], "", "0", ""]
         line = ["", *([""] * len(keys)), b["name"], "", 0, ""]
         for split in ("val", "test"):
@@ -217,9 +253,12 @@ def sweep_report(
                 res = b[split][metric]
                 cells.append(_pm(res, scale))
                 line += [res["mean"], res["se"], res["window_se"]]
+        _paired_cells(comparison, i, cells, line, shown)
         md.append("| " + " | ".join(cells) + " |")
         csv_rows.append(line)
-    text = "\n".join(md) + "\n"
+    titles = {m: title for m, title, _ in SWEEP_METRICS}
+    notes = paired.notes(comparison, titles)
+    text = "\n".join(md) + "\n" + "".join(f"\n{note}\n" for note in notes)
     (out / "sweep.md").write_text(text)
     with (out / "sweep.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
@@ -233,6 +272,58 @@ def sweep_report(
         "table": str(out / "sweep.md"),
         "plot": str(out / "sweep.png"),
     }
+
+
+def _compare(
+    rows: list[dict[str, Any]], base_rows: list[dict[str, Any]], out: Path
+) -> paired.Comparison:
+    """The paired test differences of the jobs and baselines (:func:`dpocc.paired.compare`):
+    a job is named ``job N``, its configuration its overrides without the seed."""
+    from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
+
+    table = []
+    for r in rows:
+        d = r["description"]
+        test = r["test"] or {}
+        table.append(
+            {
+                **{m: test.get(m) or {} for m, _, _ in SWEEP_METRICS},
+                "label": f"job {r['job']}",
+                "model": r["summary"].get("model"),
+                "baseline": False,
+                "group": paired.config_key(d.name, d.stage, d.overrides),
+                "windows": r["windows"],
+            }
+        )
+    for b in base_rows:
+        path = paired.windows_path(out / "baselines" / b["name"], "test")
+        table.append(
+            {
+                **{m: b["test"][m] for m, _, _ in SWEEP_METRICS},
+                "label": BASELINE_NAMES[b["name"]],
+                "model": b["name"],
+                "baseline": True,
+                "group": ("baseline", b["name"]),
+                "windows": _windows(path, b["test"], path) if path.is_file() else None,
+            }
+        )
+    return paired.compare(table, [m for m, _, _ in SWEEP_METRICS])
+
+
+def _paired_cells(
+    comparison: paired.Comparison, i: int, cells: list[str], line: list[Any], shown: bool
+) -> None:
+    """Append row ``i``'s paired differences to its Markdown cells (when ``shown``) and CSV."""
+    line += [comparison.reference or "", comparison.seeds[i]]
+    for metric, _, scale in SWEEP_METRICS:
+        to_ref, to_base = comparison.to_reference[i][metric], comparison.to_baseline[i][metric]
+        if shown:
+            cells += [
+                paired.format_difference(to_ref, scale),
+                paired.format_difference(to_base, scale),
+            ]
+        line += [*paired.csv_difference(to_ref, 1.0), *paired.csv_difference(to_base, 1.0)]
+        line.append(comparison.best_baseline[metric] or "")
 
 
 def _plot(

@@ -12,9 +12,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
+from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.evaluate import evaluate_baseline
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -232,10 +234,49 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
     assert float(rows[5]["val_is"]) == pytest.approx(own["is"]["mean"])
     assert 0 < own["mse"]["window_se"] < own["mse"]["mean"]  # the sampling error, measured
     assert float(rows[5]["val_mse_window_se"]) == pytest.approx(own["mse"]["window_se"])
-    md = (out / "sweep.md").read_text().splitlines()
+    md, *notes = (out / "sweep.md").read_text().strip().split("\n\n")
+    md = md.splitlines()
     assert md[2] == (
         "| 0 | 1 | Double-prong | stage 2 | 0.21M | 3 | 2.00 ± 0.20 | 40.00 ± 4.00 | 0.06 ± 0.01 "
-        "| 4.00 ± 0.40 | 80.00 ± 8.00 | 0.12 ± 0.01 |"
+        "| 4.00 ± 0.40 | 80.00 ± 8.00 | 0.12 ± 0.01 |" + "  |" * 6  # no per-window values: no Δ
     )
     assert len(md) == 2 + 3 + 4  # head, three jobs, four baselines; the stopped job left out
+    assert md[0].endswith("| Δ test IS vs ref | Δ test IS vs best baseline |")
+    assert any("No Δ for job 0, job 1, job 2" in n for n in notes)
     assert (out / "sweep.png").stat().st_size > 10_000
+    # the baselines against the best of them, on their per-window values
+    best = min(rows[3:], key=lambda r: float(r["test_mse"]))
+    assert all(r["test_mse_best_baseline"] == BASELINE_NAMES[best["model"]] for r in rows)
+    assert best["test_mse_diff_baseline"] == "0.0" and rows[0]["test_mse_diff_baseline"] == ""
+    _paired_jobs(sweep_dir, out, tmp_path)
+
+
+def _paired_jobs(sweep_dir: Path, out: Path, tmp_path: Path) -> None:
+    """Jobs 0 and 1 given per-window test values (0.9 and 0.8 times persistence's), as their
+    own test after training leaves them: job 1's Δ to job 0, the reference, is paired."""
+    from dpocc import paired
+    from dpocc.sweeps import sweep_report
+
+    pers = paired.load_windows(out / "baselines" / "persistence" / "test_windows.npz")
+    ids = pers.identities()
+    for job, factor in ((0, 0.9), (1, 0.8)):
+        (run,) = sweep_dir.glob(f"{job}_*/recursive")
+        values = {m: v * factor for m, v in pers.values.items()}
+        paired.save_windows(
+            run / "test_windows.npz", [s for s, _ in ids], [t for _, t in ids], values
+        )
+        summary = json.loads((run / "metrics.json").read_text())
+        for m, v in values.items():
+            per_step = np.nanmean(v, axis=0)
+            summary["test"][m] = {**summary["test"].get(m, {}), "per_step": per_step.tolist()}
+            summary["test"][m]["mean"] = float(per_step.mean())
+        (run / "metrics.json").write_text(json.dumps(summary))
+    sweep_report(sweep_dir, out)
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert rows[0]["test_reference"] == "job 0" and rows[0]["test_is_diff_ref"] == "0.0"
+    d = (-0.1 * pers.values["is"]).mean(axis=1)  # job 1 - job 0, per window
+    assert float(rows[1]["test_is_diff_ref"]) == pytest.approx(d.mean())
+    assert float(rows[1]["test_is_diff_ref_se"]) == pytest.approx(d.std(ddof=1) / np.sqrt(len(d)))
+    assert rows[2]["test_is_diff_ref"] == ""  # job 2: no per-window values
+    md = (out / "sweep.md").read_text()
+    assert "reference row, job 0" in md and "No Δ for job 2:" in md
