@@ -10,7 +10,10 @@ Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. 
 
 - ``table1.md`` and ``table1.csv``: model, parameters, MSE x1e-2, dynamic MSE x1e-3, IS, each
   mean +- standard error over the predicted steps (docs/decisions.md, "Standard errors"), beside the
-  paper's values;
+  paper's values; then, per metric, each row's paired difference to the reference row (the double
+  prong) and to the best no-skill baseline, +- its paired standard error over the test windows,
+  bold where resolved (|Δ| > 2 SE), from the ``<split>_windows.npz`` beside each result
+  (:mod:`dpocc.paired`; rows without one have none, as a footnote says);
 - ``figure4.png``: MSE, dynamic MSE and IS against prediction time, one curve per model, the
   legend beside the panels;
 - ``curves.png``: each network's validation MSE, dynamic MSE and IS against the optimizer step,

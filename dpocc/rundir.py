@@ -9,7 +9,8 @@ what :mod:`dpocc.evaluate`, :mod:`dpocc.report`, :mod:`dpocc.sweeps`, :mod:`dpoc
     <run>/checkpoints/        best-epochNNN.ckpt (by val/mse), last.ckpt, interrupted.ckpt
     <run>/tb/, <run>/csv/     TensorBoard events, CSV metrics (logger=all)
     <run>/metrics.json        the summary, written when the run finishes
-    <run>/eval/<split>_metrics.json, .csv   python -m dpocc.evaluate <run>
+    <run>/test_windows.npz    each test window's metrics (dpocc.paired), just before it
+    <run>/eval/<split>_metrics.json, .csv, <split>_windows.npz   python -m dpocc.evaluate <run>
 
 The checkpoint callbacks' folder and file names are config values
 (``dpocc/conf/callbacks/default.yaml``: ``${run_dir}/checkpoints``, ``last``, ``interrupted``).

@@ -492,7 +492,15 @@ def train(
         if stray is not None:
             stray.discard()
     best, last = _checkpoints(trainer, run_dir)
+    windows = None
     if cfg.get("test_after_fit", True):
+        if trainer.world_size == 1:  # one process sees every window: keep each one's values
+            from dpocc.evaluate import WindowIds
+            from dpocc.metrics import metric_set
+
+            module.test_metrics = metric_set(module.horizon, record_windows=True)
+            windows = WindowIds()
+            trainer.callbacks.append(windows)
         trainer.test(
             module,
             datamodule=datamodule,
@@ -515,6 +523,15 @@ def train(
     }
     summary = _finite(summary)
     if trainer.is_global_zero:
+        if windows is not None:  # before metrics.json, which marks the run finished
+            from dpocc.evaluate import write_windows
+            from dpocc.paired import windows_path
+
+            meta = {"model": summary["model"], "split": "test", "checkpoint": best}
+            meta["extrap_start"] = summary["extrap_start"]
+            write_windows(
+                windows_path(run_dir), windows.segments, windows.starts, module.test_metrics, meta
+            )
         _write_atomic(run_dir / rundir.METRICS, json.dumps(summary, indent=2, allow_nan=False))
         (run_dir / rundir.CHECKPOINTS / rundir.INTERRUPTED).unlink(missing_ok=True)  # superseded
     return summary

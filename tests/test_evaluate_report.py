@@ -65,6 +65,12 @@ def test_evaluation_equals_the_runs_own_test_step(trained_runs):
         assert set(windows.values) == set(METRIC_NAMES)
         assert all(v.shape == (len(ds), 3) for v in windows.values.values())
         paired.check_results(windows, evaluated, "the evaluation")
+        # the run's own test after training kept them too, beside metrics.json
+        own = paired.load_windows(run / "test_windows.npz")
+        paired.check_results(own, trained, "metrics.json")
+        assert own.identities() == windows.identities()
+        for name in METRIC_NAMES:
+            np.testing.assert_allclose(own.values[name], windows.values[name], rtol=1e-6)
 
 
 def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_dataset):

@@ -402,6 +402,7 @@ def test_run_directory_and_metrics_json(reference):
         "metrics.json",
         "overrides.yaml",
         "tb",
+        "test_windows.npz",  # each test window's metrics (dpocc.paired)
     ]  # no .hydra/, no empty train.log
     metrics = _strict_json(reference / "metrics.json")  # NaN would be refused
     assert metrics["best_checkpoint"] and metrics["last_checkpoint"] == "checkpoints/last.ckpt"
