@@ -12,7 +12,7 @@ import torch
 from omegaconf import OmegaConf
 from test_train import SMALL, compose_train
 
-from dpocc import evidential
+from dpocc import evidential, paired
 from dpocc.evaluate import evaluate_baseline, evaluate_run
 from dpocc.evaluate import main as evaluate_main
 from dpocc.forecaster import OccupancyForecaster
@@ -58,6 +58,19 @@ def test_evaluation_equals_the_runs_own_test_step(trained_runs):
             assert evaluated[name]["per_step"] == pytest.approx(trained[name]["per_step"], rel=1e-6)
         assert len(evaluated["mse"]["per_step"]) == 3  # frames 5, 6, 7 of 8
         assert (run / "eval" / "test_metrics.csv").read_text().count("\n") == 3 + 2
+        # every window's values, with its identity, beside the JSON
+        windows = paired.load_windows(run / "eval" / "test_windows.npz")
+        ds = ShardDataset(OmegaConf.load(run / "config.yaml").data.root, "test")
+        assert windows.identities() == [(str(s), int(t)) for s, t in ds.windows]
+        assert set(windows.values) == set(METRIC_NAMES)
+        assert all(v.shape == (len(ds), 3) for v in windows.values.values())
+        paired.check_results(windows, evaluated, "the evaluation")
+        # the run's own test after training kept them too, beside metrics.json
+        own = paired.load_windows(run / "test_windows.npz")
+        paired.check_results(own, trained, "metrics.json")
+        assert own.identities() == windows.identities()
+        for name in METRIC_NAMES:
+            np.testing.assert_allclose(own.values[name], windows.values[name], rtol=1e-6)
 
 
 def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_dataset):
@@ -79,6 +92,11 @@ def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_data
     assert torch.allclose(evaluated, dempster, atol=1e-5)
     assert raw.conflict[:, 5:].max() > 0  # renormalization changed something: the test can fail
     assert not torch.allclose(evaluated, raw.masses[:, 5:], atol=1e-6)
+
+
+def _table_lines(md: str) -> list[str]:
+    """The lines of the table of a ``table1.md``, without its footnotes."""
+    return md.strip().split("\n\n")[0].splitlines()
 
 
 def _fake_run(root: Path, model: str, params: int, scale: float, baseline: bool = False) -> Path:
@@ -118,8 +136,10 @@ def test_table_and_curves_from_fake_runs(tmp_path):
     results = load_results(runs)
     assert [r["label"] for r in results] == ["Double-prong", "PredNet"]  # the paper's order
     md = table1(results, tmp_path)
-    lines = md.strip().splitlines()
+    lines = _table_lines(md)
     assert len(lines) == 4
+    # results without per-window values: no paired columns, and a footnote says why
+    assert "Δ" not in lines[0] and "No Δ for any row: no per-window values" in md
     # mean of 3.0 * (1 + 0.1 k), k < 15, is 3.0 * 1.7 = 5.1 (x1e-2 for MSE), SE 1 % of it
     assert "| Double-prong | 1.88M | 5.10 ± 0.05 | 5.10 ± 0.05 | 5.10 ± 0.05 |" in lines[2]
     assert f"{PAPER_TABLE['DoubleProng'][1]:.2f}" in lines[2]
@@ -141,7 +161,7 @@ def test_table_and_curves_with_baseline_rows(tmp_path):
     assert [r["baseline"] for r in results] == [False, True, True, True]
     # A baseline directory among the runs is recognised by its layout.
     assert [r["label"] for r in load_results([*runs, bases[1]])] == ["Double-prong", "Persistence"]
-    lines = table1(results, tmp_path).strip().splitlines()
+    lines = _table_lines(table1(results, tmp_path))
     assert len(lines) == 2 + 4
     # mean of 4.0 * (1 + 0.1 k) over 15 steps is 4.0 * 1.7 = 6.8; no paper values.
     assert lines[3] == "| Persistence | 0 | 6.80 ± 0.07 | 6.80 ± 0.07 | 6.80 ± 0.07 |  |  |  |"
@@ -192,6 +212,10 @@ def test_baseline_evaluation_cli_writes_a_runs_keys(trained_runs, toy_dataset, t
         p = evidential.pignistic(ds[i]["masses"]).numpy().astype(np.float64)
         errors[i] = ((p[5:] - p[4]) ** 2).mean(axis=(1, 2))
     assert res["mse"]["per_step"] == pytest.approx(errors.mean(axis=0).tolist(), rel=1e-5)
+    windows = paired.load_windows(out / "test_windows.npz")  # each window at each step
+    assert windows.identities() == [(str(s), int(t)) for s, t in ds.windows]
+    np.testing.assert_allclose(windows.values["mse"], errors, rtol=1e-5)
+    assert windows.meta["model"] == "persistence" and windows.meta["extrap_start"] == 5
     assert res["mse"]["per_step"][2] > 0  # the scene moves: the test can fail
     # The toy ego stands still, so moving the last frame by its motion changes nothing.
     ego = evaluate_baseline("ego_persistence", toy_dataset, tmp_path / "ego")
@@ -242,7 +266,7 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
         bases.append(tmp_path / "baselines" / name)
     out = tmp_path / "report"
     report_main([str(prednet), "--baselines", *map(str, bases), "--out", str(out)])
-    table = (out / "table1.md").read_text().strip().splitlines()
+    table = _table_lines((out / "table1.md").read_text())
     assert [line.split(" | ")[0] for line in table[2:]] == [
         "| PredNet, stage 2",  # the run's training stage is part of its label
         "| Persistence",
@@ -251,6 +275,10 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
         "| Constant velocity",
     ]
     assert all(line.split(" | ")[1] == "0" for line in table[3:])
+    # every row has per-window values: paired columns, no row without them
+    md = (out / "table1.md").read_text()
+    assert "Δ MSE vs best baseline ×1e-2" in table[0] and "No Δ" not in md
+    assert "reference row, PredNet, stage 2" in md  # no double prong: the first network
     written = build_report([prednet], tmp_path / "r2", baselines=bases, sequences=[1])
     assert written["rows"] == [
         "PredNet, stage 2",
