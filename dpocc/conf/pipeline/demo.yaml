@@ -25,11 +25,9 @@ models: [double_prong, mim, predrnnpp, prednet]
 # Scored on the same test windows by the same metrics, into <out>/baselines/<name>/
 # (docs/baselines.md); rows of Table I and dashed curves of Figure 4.
 baselines: [persistence, ego_persistence, vacuous, constant_velocity]
-# Steps per stage: 60 (2 epochs of 120 windows, batch 4) for the PredNets; the recurrent
-# baselines cost 1.2-1.7x more per step than the double prong here and get 24
-# (experiments/demo/README.md).
-model_overrides:
-  mim: [data.samples_per_epoch=48]
-  predrnnpp: [data.samples_per_epoch=48]
+# Steps per stage: 60 (2 epochs of 120 windows, batch 4) for every network. (Until 2026-12-18 MIM
+# and PredRNN++ got 24, when their steps cost 1.2-1.7x the double prong's; at this size a step
+# of each now costs about the same: docs/models.md, "Speed".) Per-model overrides: model: [...].
+model_overrides: {}
 report:
   sequences: [0, 3]
