@@ -104,7 +104,7 @@ def test_dpocc_comes_from_the_installed_wheel(venv, tmp_path):
     ("cmd", "expected"),
     [
         (["dpocc-train", "--cfg", "job"], "model._target_: dpocc.models.DoubleProng"),
-        (["dpocc-train", "--help"], "model: double_prong, mim, prednet, predrnnpp"),
+        (["dpocc-train", "--help"], "model: double_prong, mim, prednet, predrnnpp, simvp, tau"),
         (["dpocc-generate", "--help"], "grid: cpu, demo, paper, small, tiny"),
         (["python", "-m", "dpocc.generate", "--cfg", "job"], "grid.height: 128"),
         (["dpocc-pipeline", "demo", "--help"], "cpu_study, demo, paper"),

@@ -50,8 +50,18 @@ DEMO_OVERRIDES = {
     "mim": ["model.hidden_channels=8", "model.height=null", "model.width=null"],
     "predrnnpp": ["model.hidden_channels=8", "model.kernel_size=3"],
     "prednet": ["model.stack_sizes=[2,16,24]"],
+    # added after the demo (not in its pipeline preset): 8 encoder, 32 translator channels
+    "simvp": ["model.hid_S=8", "model.hid_T=32"],
+    "tau": ["model.hid_S=8", "model.hid_T=32"],
 }
-DEMO_COUNTS = {"double_prong": 212_156, "mim": 135_546, "predrnnpp": 38_282, "prednet": 120_526}
+DEMO_COUNTS = {
+    "double_prong": 212_156,
+    "mim": 135_546,
+    "predrnnpp": 38_282,
+    "prednet": 120_526,
+    "simvp": 127_762,
+    "tau": 125_290,
+}
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -74,6 +84,8 @@ def test_sizes_shrink_every_network_and_keep_its_layers(model):
         if key in paper:  # depth is not a width: the same number of layers
             assert len(tiny[key]) == len(paper[key])
     assert tiny.get("n_layers") == paper.get("n_layers")
+    for key in ("N_S", "N_T"):  # SimVP's and TAU's depths
+        assert tiny.get(key) == paper.get(key)
     # a command-line width still wins over the size
     if "hidden_channels" in paper:
         assert (

@@ -1,4 +1,4 @@
-"""Forecasting networks: PredNet, the double prong, PredRNN++ and MIM.
+"""Forecasting networks: PredNet, the double prong, PredRNN++, MIM, SimVP (gSTA) and TAU.
 
 All are plain ``torch.nn`` modules sharing the :class:`Forecaster` interface::
 
@@ -21,15 +21,18 @@ from dpocc.models.double_prong import DoubleProng
 from dpocc.models.mim import MIM
 from dpocc.models.prednet import PredNet, hard_sigmoid
 from dpocc.models.predrnnpp import PredRNNpp
+from dpocc.models.simvp import TAU, SimVP
 
 __all__ = [
     "MIM",
     "OUTPUTS",
+    "TAU",
     "DoubleProng",
     "Forecaster",
     "PredNet",
     "PredRNNpp",
     "Prediction",
+    "SimVP",
     "compute_dtype",
     "hard_sigmoid",
     "residual_masses",

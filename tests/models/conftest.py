@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from dpocc.models import MIM, DoubleProng, PredNet, PredRNNpp
+from dpocc.models import MIM, TAU, DoubleProng, PredNet, PredRNNpp, SimVP
 from dpocc.models.recurrent import RecurrentForecaster
 
 GRID = 16
@@ -38,6 +38,9 @@ def _small(name: str, **kw):
         return PredRNNpp(n_layers=3, hidden_channels=4, kernel_size=3, **kw)
     if name == "mim":
         return MIM(height=GRID, width=GRID, n_layers=3, hidden_channels=4, kernel_size=3, **kw)
+    if name in ("simvp", "tau"):  # 2 frames per call: T = 5 spans a prefix and two blocks
+        cls = SimVP if name == "simvp" else TAU
+        return cls(frames=2, hid_S=4, hid_T=8, N_S=2, N_T=3, mlp_ratio=2.0, **kw)
     raise KeyError(name)
 
 
@@ -48,8 +51,8 @@ def _lively(model: torch.nn.Module) -> torch.nn.Module:
     below 0 everywhere, so ``valid_masses`` maps every cell to 0 and nothing could be seen to
     depend on anything; the residual head's output convolution starts at zero, so its output
     does not depend on the states. Random output weights and a positive output bias make the
-    predictions depend on everything, and random peephole weights make MIM's per-pixel paths
-    take part.
+    predictions depend on everything, random peephole weights make MIM's per-pixel paths
+    take part, and layer scales of 0.5 SimVP's translator blocks.
     """
     gen = torch.Generator().manual_seed(1)
     with torch.no_grad():
@@ -62,12 +65,14 @@ def _lively(model: torch.nn.Module) -> torch.nn.Module:
                 head.weight.copy_(0.3 * torch.randn(head.weight.shape, generator=gen))
             if isinstance(m, PredNet):
                 m.ahat[0].bias.fill_(0.3)
-            elif isinstance(m, RecurrentForecaster):
+            elif isinstance(m, RecurrentForecaster | SimVP):
                 m.readout.bias.fill_(0.3)
                 m.readout.weight.mul_(4.0)
         for name, p in model.named_parameters():
             if "peep" in name:
                 p.copy_(0.5 * torch.randn(p.shape, generator=gen))
+            if "layer_scale" in name:  # SimVP's translator blocks start at 0.01 of their branch
+                p.fill_(0.5)
     return model
 
 

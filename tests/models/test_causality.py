@@ -5,7 +5,16 @@ from __future__ import annotations
 import pytest
 import torch
 
-MODELS = ("prednet", "double_prong", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper")
+MODELS = (
+    "prednet",
+    "double_prong",
+    "predrnnpp",
+    "predrnnpp_paper",
+    "mim",
+    "mim_paper",
+    "simvp",
+    "tau",
+)
 T = 5
 
 

@@ -7,7 +7,16 @@ import torch
 
 from dpocc import evidential
 
-MODELS = ("prednet", "double_prong", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper")
+MODELS = (
+    "prednet",
+    "double_prong",
+    "predrnnpp",
+    "predrnnpp_paper",
+    "mim",
+    "mim_paper",
+    "simvp",
+    "tau",
+)
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -51,7 +60,7 @@ def test_checkpointing_computes_the_same_outputs_and_gradients(name, small_model
 
 
 @pytest.mark.parametrize(
-    "name", ["predrnnpp", "predrnnpp_paper", "mim", "mim_paper", "double_prong"]
+    "name", ["predrnnpp", "predrnnpp_paper", "mim", "mim_paper", "double_prong", "simvp", "tau"]
 )
 def test_channels_last_is_the_same_function(name, small_model, inputs):
     a = small_model(name, channels_last=True).double()

@@ -15,13 +15,14 @@ CONF = Path(__file__).resolve().parents[2] / "dpocc" / "conf" / "model"
 
 
 @pytest.mark.parametrize(
-    "name", ["double_prong", "prednet", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper"]
+    "name",
+    ["double_prong", "prednet", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper", "simvp", "tau"],
 )
 def test_paper_config_trains_one_step_on_a_small_grid(name, inputs):
     cfg = OmegaConf.load(CONF / f"{name.removesuffix('_paper')}.yaml")
     if name.endswith("_paper"):
         cfg.variant = "paper"  # the printed equations
-    if "height" in cfg:
+    if "height" in cfg:  # MIM's per-cell weights; SimVP's null grid follows the input
         cfg.height = cfg.width = 32
     torch.manual_seed(0)
     model = hydra.utils.instantiate(cfg)

@@ -10,7 +10,16 @@ import torch
 from dpocc import evidential
 from dpocc.models import residual_masses, valid_masses
 
-MODELS = ("prednet", "double_prong", "predrnnpp", "predrnnpp_paper", "mim", "mim_paper")
+MODELS = (
+    "prednet",
+    "double_prong",
+    "predrnnpp",
+    "predrnnpp_paper",
+    "mim",
+    "mim_paper",
+    "simvp",
+    "tau",
+)
 
 
 def test_valid_masses_by_hand():

@@ -1,0 +1,2 @@
+# @package model
+# size=paper: the widths of dpocc/conf/model/tau.yaml, unchanged.
