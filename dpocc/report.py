@@ -59,7 +59,8 @@ __all__ = [
     "write_gif",
 ]
 
-ORDER = ["DoubleProng", "MIM", "PredRNNpp", "PredNet"]
+# The paper's networks in its order, then those added since (no paper values in Table I).
+ORDER = ["DoubleProng", "MIM", "PredRNNpp", "PredNet", "SimVP", "TAU"]
 
 # Table I of the paper (docs/decisions.md, "Table I"): params, MSE x1e-2, dynamic MSE x1e-3, IS.
 PAPER_TABLE = {

@@ -46,6 +46,8 @@ DISPLAY_NAMES = {
     "MIM": "MIM",
     "PredRNNpp": "PredRNN++",
     "PredNet": "PredNet",
+    "SimVP": "SimVP-gSTA",
+    "TAU": "TAU",
 }
 BASELINE_STYLE = {  # dashed and grey, so that the networks stand out in Figure 4
     "persistence": {"color": "0.25", "marker": "s"},

@@ -68,7 +68,7 @@ def _mse(module: OccupancyForecaster, batch: dict[str, torch.Tensor], pred: torc
     return float((evidential.pignistic(pred) - target).square().mean())
 
 
-@pytest.mark.parametrize("model", ["double_prong", "prednet", "predrnnpp", "mim"])
+@pytest.mark.parametrize("model", ["double_prong", "prednet", "predrnnpp", "mim", "simvp", "tau"])
 def test_short_demo_training_learns(demo_data, model):
     torch.manual_seed(0)
     torch.set_num_threads(1)

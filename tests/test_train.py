@@ -28,6 +28,8 @@ SMALL = {
     "double_prong": ["model.static_stack_sizes=[2,8,16]", "model.dynamic_stack_sizes=[2,8]"],
     "predrnnpp": ["model.hidden_channels=8", "model.kernel_size=3"],
     "mim": ["model.hidden_channels=8", "model.height=16", "model.width=16"],
+    "simvp": ["model.hid_S=4", "model.hid_T=16"],
+    "tau": ["model.hid_S=4", "model.hid_T=16"],
 }
 # threads=1: runs compared bit for bit need a fixed thread count (threads=auto may switch).
 FAST = ["debug=fast", "~callbacks.progress", "stage.sequence_length=8", "threads=1"]
