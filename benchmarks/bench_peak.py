@@ -36,7 +36,7 @@ from training_step import build_training_step
 
 from dpocc.precision import cpu_bf16_flags
 
-MODELS = ("double_prong", "prednet", "predrnnpp", "mim")
+MODELS = ("double_prong", "prednet", "predrnnpp", "mim", "simvp", "tau")
 
 
 def fastest(fn, repeats: int) -> float:
