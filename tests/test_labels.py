@@ -63,7 +63,7 @@ def test_sweep_runs_are_named_by_their_overrides_and_stage(tmp_path):
         "PredNet, alpha=1, stage 1",
         "PredNet, alpha=10, stage 1",
     ]
-    rows = table1(results, tmp_path).strip().splitlines()[2:]
+    rows = [r for r in table1(results, tmp_path).splitlines()[2:] if r.startswith("|")]
     assert [row.split(" | ")[0] for row in rows] == [f"| {label}" for label in labels]
     fig = figure4(results, tmp_path / "figure4.png")
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
