@@ -30,7 +30,14 @@ from omegaconf import OmegaConf
 from dpocc import paired, rundir
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import OccupancyForecaster
-from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch, window_values
+from dpocc.metrics import (
+    METRIC_NAMES,
+    OCCUPANCY_NAMES,
+    metric_results,
+    metric_set,
+    score_batch,
+    window_values,
+)
 from dpocc.precision import resolve_precision
 from dpocc.quiet import quiet_lightning
 from dpocc.rundir import find_checkpoint
@@ -76,16 +83,17 @@ def write_windows(
 
 
 def _write_csv(path: Path, results: dict[str, Any], step_seconds: float) -> None:
+    names = [*METRIC_NAMES, *(m for m in OCCUPANCY_NAMES if m in results)]
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["step", "time_s", *[f"{m}{s}" for m in METRIC_NAMES for s in ("", "_se")]])
+        w.writerow(["step", "time_s", *[f"{m}{s}" for m in names for s in ("", "_se")]])
         horizon = len(results[METRIC_NAMES[0]]["per_step"])
         for k in range(horizon):
             row: list[Any] = [k + 1, round((k + 1) * step_seconds, 3)]
-            for m in METRIC_NAMES:
+            for m in names:
                 row += [results[m]["per_step"][k], results[m]["per_step_se"][k]]
             w.writerow(row)
-        w.writerow(["mean", "", *[results[m][s] for m in METRIC_NAMES for s in ("mean", "se")]])
+        w.writerow(["mean", "", *[results[m][s] for m in names for s in ("mean", "se")]])
 
 
 def evaluate_run(

@@ -28,7 +28,7 @@ from torch import nn
 
 from dpocc import evidential
 from dpocc.losses import forecast_loss
-from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch
+from dpocc.metrics import METRIC_NAMES, OCCUPANCY_NAMES, metric_results, metric_set, score_batch
 from dpocc.prong_signals import ProngDiagnostics, prong_grad_norms
 
 __all__ = ["OccupancyForecaster"]
@@ -286,6 +286,9 @@ class OccupancyForecaster(L.LightningModule):
             for k, v in enumerate(res["per_step"]):
                 if math.isfinite(v):
                     self.log(f"{prefix}/{name}/step_{k + 1:02d}", v)
+        for name in OCCUPANCY_NAMES:  # AP, AUC, soft IoU, ECE: the mean over the steps
+            if name in out and math.isfinite(out[name]["mean"]):
+                self.log(f"{prefix}/{name}", out[name]["mean"])
         return out
 
     def on_validation_epoch_end(self) -> None:

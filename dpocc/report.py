@@ -14,6 +14,9 @@ Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. 
   prong) and to the best no-skill baseline, +- its paired standard error over the test windows,
   bold where resolved (|Δ| > 2 SE), from the ``<split>_windows.npz`` beside each result
   (:mod:`dpocc.paired`; rows without one have none, as a footnote says);
+- ``table2.md``: per Table I row, AP, ROC AUC, soft IoU and ECE of p(O) against the occupied
+  target cells, on all cells and on dynamic cells (``table1.csv`` carries them too), and
+  ``reliability.png``, each row's reliability diagram (:mod:`dpocc.metrics`, docs/metrics.md);
 - ``figure4.png``: MSE, dynamic MSE and IS against prediction time, one curve per model, the
   legend beside the panels;
 - ``curves.png``: each network's validation MSE, dynamic MSE and IS against the optimizer step,
@@ -41,6 +44,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 import torch
 
@@ -49,6 +53,7 @@ from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
+from dpocc.metrics import HIGHER_IS_BETTER
 from dpocc.viz import BASELINE_STYLE, DISPLAY_NAMES, eogm_to_rgb, figure3, text_inches
 
 __all__ = [
@@ -58,7 +63,9 @@ __all__ = [
     "figure4",
     "load_results",
     "main",
+    "reliability_figure",
     "table1",
+    "table2",
     "write_gif",
 ]
 
@@ -256,6 +263,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 comparison.reference or "",
                 comparison.seeds[i],
                 *diff_csv,
+                *_occupancy_csv(r),
             ]
         )
     notes = paired.notes(comparison, {m: t for m, t, _, _ in PAIRED_COLUMNS})
@@ -292,10 +300,114 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 "reference",
                 "seeds",
                 *paired_csv_head,
+                *OCCUPANCY_CSV_HEAD,
             ]
         )
         w.writerows(csv_rows)
     return md
+
+
+# Table II: the occupancy scores (dpocc.metrics.OCCUPANCY_NAMES), title, higher is better.
+TABLE2_COLUMNS = tuple(
+    (f"{prefix}{score}", f"{title}{where}", HIGHER_IS_BETTER[score])
+    for prefix, where in (("", ""), ("dynamic_", " dyn."))
+    for score, title in (("ap", "AP"), ("auc", "AUC"), ("soft_iou", "soft IoU"), ("ece", "ECE"))
+)
+OCCUPANCY_CSV_HEAD = tuple(
+    f"{name}{suffix}" for name, _, _ in TABLE2_COLUMNS for suffix in ("", "_se", "_pooled")
+)
+
+
+def _occupancy_csv(result: dict[str, Any]) -> list[Any]:
+    """A row's occupancy scores for ``table1.csv``: mean over the steps, SE over the steps and
+    the value pooled over the horizon; empty for results written before them."""
+    out: list[Any] = []
+    for name, _, _ in TABLE2_COLUMNS:
+        m = result.get(name)
+        out += ["", "", ""] if m is None else [m["mean"], m["se"], m.get("pooled", "")]
+    return out
+
+
+def table2(results: list[dict[str, Any]], out_dir: Path) -> str:
+    """Write ``table2.md``, the occupancy scores of every Table I row: AP, ROC AUC, soft IoU and
+    ECE of p(O) against the occupied target cells, on all cells and on the target's dynamic
+    cells, each the mean over the predicted steps ± the SE over the steps (Table I's
+    convention); return the Markdown. Rows without them (older results) have empty cells."""
+    head = "| model | " + " | ".join(t for _, t, _ in TABLE2_COLUMNS) + " |\n"
+    head += "|---|" + "---|" * len(TABLE2_COLUMNS) + "\n"
+    better = "| better | " + " | ".join("higher" if h else "lower" for _, _, h in TABLE2_COLUMNS)
+    rows = [better + " |"]
+    missing = []
+    for r in results:
+        cells = []
+        for name, _, _ in TABLE2_COLUMNS:
+            m = r.get(name)
+            cells.append("" if m is None else _pm(m, 1.0, 3))
+        if all(c == "" for c in cells):
+            missing.append(r["label"])
+        rows.append(f"| {r['label']} | " + " | ".join(cells) + " |")
+    notes = [
+        "p(O) scored as the probability that a cell is occupied: the target is occupied where "
+        "its p(O) >= 0.85 (the IS threshold); dyn. = on the target's dynamic cells only. AP and "
+        "AUC are torchmetrics' binned versions (200 thresholds); ECE over 10 equal-width bins, "
+        "count-weighted. Each value is over the pooled cells of a step, then mean ± SE over the "
+        "steps; a vacuous prediction scores AUC 0.5, AP the positive rate "
+        "(docs/metrics.md).",
+    ]
+    if missing:
+        notes.append("No occupancy scores for " + ", ".join(missing) + " (evaluate them again).")
+    md = head + "\n".join(rows) + "\n" + "".join(f"\n{n}\n" for n in notes)
+    (out_dir / "table2.md").write_text(md)
+    return md
+
+
+def reliability_figure(results: list[dict[str, Any]], path: Path) -> plt.Figure | None:
+    """The reliability diagram of every row (networks and baselines), one panel each: per bin
+    of predicted p(O), the observed occupied fraction of its cells (all cells and dynamic
+    cells), the diagonal of perfect calibration, and the bins' cell counts (bars, log scale,
+    right axis). None when no row has them."""
+    rows = [r for r in results if "ece" in r and "reliability" in r["ece"]]
+    if not rows:
+        return None
+    ncols = min(3, len(rows))
+    nrows = -(-len(rows) // ncols)
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(4.2 * ncols, 3.9 * nrows), squeeze=False, layout="constrained"
+    )
+    for ax, r in zip(axes.flat, rows, strict=False):
+        rel = r["ece"]["reliability"]
+        edges = np.asarray(rel["edges"], dtype=float)
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        counts = ax.twinx()
+        counts.bar(centres, rel["count"], width=np.diff(edges) * 0.9, color="0.85", zorder=0)
+        counts.set_yscale("log")
+        counts.set_ylim(0.8, max(10.0, 3.0 * max(rel["count"])))  # bars from 1 up
+        counts.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        counts.set_ylabel("cells per bin, all cells (bars)", fontsize=8, color="0.4")
+        counts.tick_params(labelsize=7, colors="0.4")
+        ax.set_zorder(counts.get_zorder() + 1)
+        ax.patch.set_visible(False)
+        ax.plot([0, 1], [0, 1], color="0.3", ls=":", lw=1, label="calibrated")
+        for key, name, style in (("ece", "all cells", "o-"), ("dynamic_ece", "dynamic", "s--")):
+            rr = r.get(key, {}).get("reliability")
+            if rr is None:
+                continue
+            x = np.asarray(rr["mean_pred"], dtype=float)
+            y = np.asarray(rr["observed"], dtype=float)
+            ece = r[key].get("pooled", r[key]["mean"])
+            ax.plot(x, y, style, ms=4, label=f"{name} (ECE {ece:.3f})")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("predicted p(O) (bin mean)", fontsize=8)
+        ax.set_ylabel("observed occupied fraction", fontsize=8)
+        ax.set_title(wrap_label(r["label"], 40), fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    for ax in list(axes.flat)[len(rows) :]:
+        ax.set_visible(False)
+    fig.savefig(path, dpi=130)
+    return fig
 
 
 LEGEND_WIDTH = 26  # characters per line of a Figure 4 legend entry
@@ -524,8 +636,9 @@ def build_report(
         baselines: baseline result directories (``python -m dpocc.evaluate --baseline``).
 
     Returns:
-        Paths written: ``table``, ``figure4``, ``curves`` (with networks), ``figure3`` (list),
-        ``gif``; and ``rows``, the labels of the Figure 3 prediction rows.
+        Paths written: ``table``, ``table2``, ``figure4``, ``reliability`` (with occupancy
+        scores), ``curves`` (with networks), ``figure3`` (list), ``gif``; and ``rows``, the
+        labels of the Figure 3 prediction rows.
     """
     from omegaconf import OmegaConf
     from torch.utils.tensorboard import SummaryWriter
@@ -540,10 +653,16 @@ def build_report(
         raise ConfigError("nothing to report: give run directories and/or --baselines")
     networks = [r for r in results if not r["baseline"]]
     md = table1(results, out)
+    md2 = table2(results, out)
     fig4 = figure4(results, out / "figure4.png")
+    reliability = reliability_figure(results, out / "reliability.png")
     writer = SummaryWriter(str(out / "tb"))
     writer.add_text("table1", md)
     writer.add_figure("figure4", fig4)
+    writer.add_text("table2", md2)
+    if reliability is not None:
+        writer.add_figure("reliability", reliability)
+        plt.close(reliability)
     if networks:
         curves = figure_curves(results, out / "curves.png")
         writer.add_figure("validation_curves", curves)
@@ -559,7 +678,14 @@ def build_report(
         raise ConfigError("a report of baselines only needs --data-root (the dataset they scored)")
     root = data_root or OmegaConf.load(Path(networks[0]["run_dir"]) / rundir.CONFIG).data.root
     ds = ShardDataset(root, split="test")
-    written = {"table": str(out / "table1.md"), "figure4": str(out / "figure4.png"), "figure3": []}
+    written = {
+        "table": str(out / "table1.md"),
+        "table2": str(out / "table2.md"),
+        "figure4": str(out / "figure4.png"),
+        "figure3": [],
+    }
+    if reliability is not None:
+        written["reliability"] = str(out / "reliability.png")
     if networks:
         written["curves"] = str(out / "curves.png")
     gif_idx = sequences[0] if gif_sequence is None else gif_sequence

@@ -18,7 +18,15 @@ from dpocc.evaluate import main as evaluate_main
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.metrics import METRIC_NAMES
 from dpocc.pipeline import Pipeline
-from dpocc.report import PAPER_TABLE, build_report, figure4, load_results, table1
+from dpocc.report import (
+    PAPER_TABLE,
+    build_report,
+    figure4,
+    load_results,
+    reliability_figure,
+    table1,
+    table2,
+)
 from dpocc.report import main as report_main
 from dpocc.shards import ShardDataset
 from dpocc.train import train
@@ -368,3 +376,57 @@ def test_validation_curves_follow_init_from_to_the_stage_1_run(tmp_path):
     assert (list(star.get_xdata()), list(star.get_ydata())) == ([64], pytest.approx([0.02]))
     assert [t.get_text() for t in fig.legends[0].get_texts()] == ["Double-prong"]
     assert (tmp_path / "curves.png").stat().st_size > 10_000
+
+
+def _with_occupancy_scores(run: Path, pred_p: float | None, baseline: bool = False) -> Path:
+    """Add the occupancy scores of a scored toy batch to a :func:`_fake_run`'s JSON: the
+    target has one occupied cell in four; the prediction is the target (``pred_p`` None) or
+    the constant ``pred_p``."""
+    from dpocc.metrics import metric_results, metric_set, score_batch
+
+    t = torch.tensor([[0.9, 0.1], [0.1, 0.1]]).expand(2, 15, 2, 2)
+    p = t if pred_p is None else torch.full_like(t, pred_p)
+    metrics = metric_set(15)
+    mask = torch.ones_like(t)
+    score_batch(torch.stack([t, 1 - t], 2), mask, torch.stack([p, 1 - p], 2), metrics)
+    path = run / "test_metrics.json" if baseline else run / "eval" / "test_metrics.json"
+    res = json.loads(path.read_text())
+    res.update({k: v for k, v in metric_results(metrics).items() if k not in res})
+    path.write_text(json.dumps(res))
+    return run
+
+
+def test_table2_and_reliability_diagram(tmp_path):
+    runs = [_with_occupancy_scores(_fake_run(tmp_path, "DoubleProng", 1_878_716, 3.0), None)]
+    bases = [
+        _with_occupancy_scores(_fake_run(tmp_path, "vacuous", 0, 9.0, baseline=True), 0.5, True),
+        _fake_run(tmp_path, "persistence", 0, 4.0, baseline=True),  # written before the scores
+    ]
+    results = load_results(runs, baselines=bases)
+    md = table2(results, tmp_path)
+    lines = _table_lines(md)
+    assert lines[0].startswith("| model | AP | AUC | soft IoU | ECE | AP dyn. |")
+    assert lines[2] == "| better |" + " higher | higher | higher | lower |" * 2
+    # p = the target's p (0.9, 0.1 x 3): ranked perfectly, soft IoU 0.9 / (0.9 + 0.3 + 0.1),
+    # ECE (0.1 + 3 x 0.1) / 4; the vacuous p: AP = the positive rate 1/4, AUC 1/2, soft IoU
+    # r / (1 + r) = 0.2, ECE |0.5 - 1/4| (one step's value on every step: SE 0)
+    assert lines[3].startswith(
+        "| Double-prong | 1.000 ± 0.000 | 1.000 ± 0.000 | 0.692 ± 0.000 | 0.100 ± 0.000 |"
+    )
+    assert (
+        lines[5]
+        == "| Vacuous | "
+        + " | ".join(["0.250 ± 0.000", "0.500 ± 0.000", "0.200 ± 0.000", "0.250 ± 0.000"] * 2)
+        + " |"
+    )
+    assert lines[4] == "| Persistence |" + "  |" * 8
+    assert "No occupancy scores for Persistence" in md
+    table1(results, tmp_path)
+    with (tmp_path / "table1.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert float(rows[2]["ap"]) == pytest.approx(0.25) and rows[1]["ap"] == ""
+    assert float(rows[2]["dynamic_ece_pooled"]) == pytest.approx(0.25)
+    assert (tmp_path / "table1.md").read_text().splitlines()[0].count("|") == 9  # Table I as is
+    fig = reliability_figure(results, tmp_path / "reliability.png")
+    assert len([ax for ax in fig.axes if ax.get_visible()]) == 2 * 2  # 2 rows, twin count axes
+    assert (tmp_path / "reliability.png").stat().st_size > 10_000
