@@ -638,3 +638,80 @@ def test_image_similarity_times_each_chunk_and_never_exceeds_the_callers_count(
     M.image_similarity(t, p, chunk=2)
     assert seen == [1, 1, 1, 1] and not two_threads._work_tuners
     assert torch.get_num_threads() == 1
+
+
+# ------------------------------------------------- occupancy as a classification (issue 23)
+
+
+def _exact_ap_auc(p: np.ndarray, t: np.ndarray) -> tuple[float, float]:
+    """Exact AP (step-wise, at every distinct score) and ROC AUC (Mann-Whitney, ties 1/2)."""
+    order = np.argsort(-p, kind="stable")
+    p, t = p[order], t[order]
+    last = np.r_[p[1:] != p[:-1], True]  # the end of each run of tied scores
+    tp = np.cumsum(t)[last]
+    fp = np.cumsum(1 - t)[last]
+    precision, recall = tp / (tp + fp), tp / t.sum()
+    ap = float(np.sum(np.diff(np.r_[0.0, recall]) * precision))
+    pos, neg = p[t == 1], p[t == 0]
+    greater = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return ap, float(greater / (len(pos) * len(neg)))
+
+
+def test_occupancy_scores_hand_case():
+    # occupied (p >= 0.85): the 0.9 and 0.95 cells; predicted 0.8 and 0.3 there, 0.4 and 0.2
+    # elsewhere. Ranked 0.8 (+), 0.4 (-), 0.3 (+), 0.2 (-): AP = (1/1 + 2/3) / 2 = 5/6; AUC = 3
+    # of 4 pairs ordered = 3/4; soft IoU = (0.8 + 0.3) / (1.7 + 2 - 1.1) = 1.1 / 2.6; ECE: one
+    # cell per bin, (|0.8 - 1| + |0.4 - 0| + |0.3 - 1| + |0.2 - 0|) / 4 = 0.375.
+    t = torch.tensor([[0.9, 0.1], [0.95, 0.3]])
+    p = torch.tensor([[0.8, 0.4], [0.3, 0.2]])
+    assert float(M.average_precision(t, p)) == pytest.approx(5 / 6, abs=1e-6)
+    assert float(M.roc_auc(t, p)) == pytest.approx(0.75, abs=1e-6)
+    assert float(M.soft_iou(t, p)) == pytest.approx(1.1 / 2.6, rel=1e-6)
+    assert float(M.calibration_error(t, p)) == pytest.approx(0.375, rel=1e-6)
+    # on the mask's cells only: (0.9 -> 0.8 +), (0.1 -> 0.4 -): perfect ranking
+    mask = torch.tensor([[1, 1], [0, 0]])
+    assert float(M.roc_auc(t, p, mask)) == pytest.approx(1.0)
+    assert float(M.soft_iou(t, p, mask)) == pytest.approx(0.8 / (1.2 + 1 - 0.8))
+    # the class, per step, pooled over the batch: the same numbers, and the vacuous p = 0.5
+    # with one occupied cell in four: AUC 1/2, AP = r = 1/4, soft IoU r / (1 + r), ECE |0.5 - r|
+    tv = torch.tensor([[0.9, 0.1], [0.1, 0.1]])
+    metric = M.OccupancyScores(2)
+    metric.update(torch.stack([t, tv])[None], torch.stack([p, torch.full_like(p, 0.5)])[None])
+    res = metric.compute()
+    assert res["ap"]["per_step"].tolist() == pytest.approx([5 / 6, 0.25], abs=1e-6)
+    assert res["auc"]["per_step"].tolist() == pytest.approx([0.75, 0.5])
+    assert res["soft_iou"]["per_step"].tolist() == pytest.approx([1.1 / 2.6, 0.2])
+    assert res["ece"]["per_step"].tolist() == pytest.approx([0.375, 0.25])
+    assert math.isnan(float(res["ap"]["window_se"]))
+    # no occupied cell: AP and AUC undefined
+    assert math.isnan(float(M.average_precision(torch.zeros(2, 2), p)))
+
+
+def test_occupancy_scores_binned_equal_torchmetrics_and_approach_the_exact_curve():
+    from torchmetrics.classification import BinaryAUROC, BinaryAveragePrecision
+
+    g = torch.Generator().manual_seed(3)
+    target = (torch.rand(2, 3, 48, 48, generator=g) > 0.8).float() * 0.95
+    pred = (0.6 * target + 0.4 * torch.rand(2, 3, 48, 48, generator=g)).clamp(0, 1)
+    mask = torch.rand(2, 3, 48, 48, generator=g) > 0.5
+    for dynamic in (False, True):
+        metric = M.OccupancyScores(3, dynamic=dynamic)
+        metric.update(target, pred, mask if dynamic else None)
+        res = metric.compute()
+        for step in range(3):
+            keep = mask[:, step] if dynamic else torch.ones_like(mask[:, step])
+            p, t = pred[:, step][keep], (target[:, step][keep] >= 0.85).long()
+            ap, auc = BinaryAveragePrecision(thresholds=200), BinaryAUROC(thresholds=200)
+            ap.update(p, t)
+            auc.update(p, t)
+            assert float(res["ap"]["per_step"][step]) == float(ap.compute())  # same state
+            assert float(res["auc"]["per_step"][step]) == float(auc.compute())
+            exact_ap, exact_auc = _exact_ap_auc(p.double().numpy(), t.numpy())
+            assert abs(float(res["ap"]["per_step"][step]) - exact_ap) < 5e-3
+            assert abs(float(res["auc"]["per_step"][step]) - exact_auc) < 5e-3
+            pn, tn = p.double().numpy(), t.numpy()
+            iou = (pn * tn).sum() / (pn + tn - pn * tn).sum()
+            assert float(res["soft_iou"]["per_step"][step]) == pytest.approx(iou, rel=1e-9)
+            b = np.minimum((pn * 10).astype(int), 9)
+            ece = sum(abs(pn[b == k].sum() - tn[b == k].sum()) for k in range(10)) / len(pn)
+            assert float(res["ece"]["per_step"][step]) == pytest.approx(ece, rel=1e-9)
