@@ -28,8 +28,8 @@ import lightning as L
 from omegaconf import OmegaConf
 
 from dpocc import paired, rundir
+from dpocc.checkpoints import load_forecaster
 from dpocc.errors import ConfigError, one_line_errors
-from dpocc.forecaster import OccupancyForecaster
 from dpocc.metrics import (
     METRIC_NAMES,
     OCCUPANCY_NAMES,
@@ -138,7 +138,7 @@ def evaluate_run(
         raise ConfigError(f"split must be 'test' or 'val', got {split!r}")
     cfg = OmegaConf.load(cfg_path)
     ckpt = find_checkpoint(run_dir, checkpoint)
-    module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
+    module = load_forecaster(ckpt)
     module.configure_evaluation(extrap_start)
     module.test_metrics = metric_set(module.horizon, record_windows=True)
     ids = WindowIds()

@@ -27,13 +27,13 @@ def _load(run_dir: Path, data_root: str | None, split: str) -> tuple[Any, Any]:
     from omegaconf import OmegaConf
 
     from dpocc import rundir
+    from dpocc.checkpoints import load_forecaster
     from dpocc.errors import ConfigError
-    from dpocc.forecaster import OccupancyForecaster
     from dpocc.shards import ShardDataset
 
     cfg = OmegaConf.load(run_dir / rundir.CONFIG)
     ckpt = rundir.find_checkpoint(run_dir, "best")
-    module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
+    module = load_forecaster(ckpt)
     if not getattr(module.net, "has_dynamic_output", False):
         raise ConfigError(f"{run_dir}: a {type(module.net).__name__} run has no prongs to draw")
     module.eval()

@@ -545,10 +545,10 @@ def figure_curves(results: list[dict[str, Any]], path: Path) -> plt.Figure:
 
 
 def _load_module(run_dir: str, extrap_start: int) -> Any:
-    from dpocc.forecaster import OccupancyForecaster
+    from dpocc.checkpoints import load_forecaster
 
     ckpt = rundir.find_checkpoint(Path(run_dir), "best")
-    module = OccupancyForecaster.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False)
+    module = load_forecaster(ckpt)
     module.configure_evaluation(extrap_start)
     return module.eval()
 

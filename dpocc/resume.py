@@ -35,6 +35,7 @@ from lightning.pytorch.loggers.logger import rank_zero_experiment
 from omegaconf import DictConfig, OmegaConf
 
 from dpocc import rundir
+from dpocc.checkpoints import read_checkpoint
 from dpocc.errors import ConfigError
 
 __all__ = [
@@ -280,7 +281,7 @@ def run_dir_of(resume: str | Path) -> Path:
 
 def checkpoint_step(path: Path) -> int:
     """The global step a Lightning checkpoint was written at."""
-    ckpt = torch.load(path, map_location="cpu", mmap=True, weights_only=False)
+    ckpt = read_checkpoint(path, mmap=True)
     return int(ckpt["global_step"])
 
 

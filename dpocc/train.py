@@ -43,6 +43,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dpocc import rundir
+from dpocc.checkpoints import read_checkpoint
 from dpocc.cluster import ddp_refusal, launcher_config
 from dpocc.conf import CONF_MODULE, CONF_PATH
 from dpocc.data import OccupancyDataModule
@@ -209,7 +210,7 @@ def load_init_weights(module: OccupancyForecaster, path: str | Path) -> None:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"init_from={path}: no such checkpoint file")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = read_checkpoint(path)
     state = {
         k[len("net.") :]: v for k, v in ckpt.get("state_dict", {}).items() if k.startswith("net.")
     }
@@ -478,7 +479,7 @@ def train(
         datamodule, module, trainer = build(
             cfg, resume_from=resume_from, callbacks=[started], overrides=typed
         )
-        trainer.fit(module, datamodule=datamodule, ckpt_path=resume_from)
+        trainer.fit(module, datamodule=datamodule, ckpt_path=resume_from, weights_only=True)
         stop = next((cb for cb in trainer.callbacks if isinstance(cb, StopOnSignal)), None)
         if stop is not None and (stop.stopping or stop.signum is not None):
             # the signal came in the last step or after it: the fit is complete, skip the test
@@ -505,7 +506,7 @@ def train(
             module,
             datamodule=datamodule,
             ckpt_path=str(run_dir / best) if best else None,
-            weights_only=False,
+            weights_only=True,
             verbose=False,
         )
     summary = {
