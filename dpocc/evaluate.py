@@ -13,6 +13,10 @@ The double prong's fusion is renormalized. Results go to ``RUN_DIR/eval/<split>_
 error. Beside each ``<split>_metrics.json`` goes ``<split>_windows.npz``: every window's value of
 every metric at every predicted step, with the window's segment and first frame
 (:mod:`dpocc.paired`), from which ``python -m dpocc.report`` computes paired differences.
+
+Each result also carries its ``cost`` (:mod:`dpocc.cost`): the parameters, the FLOPs of one
+forward pass of one window, and the windows per second of the forward pass alone over the scored
+windows, with the machine (CPU model or CUDA device), its thread count and torch's version.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import lightning as L
 from omegaconf import OmegaConf
 
 from dpocc import paired, rundir
+from dpocc.cost import CostMeter, ForwardTimer, cost_record, count_flops
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.metrics import METRIC_NAMES, metric_results, metric_set, score_batch, window_values
@@ -115,8 +120,9 @@ def evaluate_run(
             ``trainer.precision`` on an accelerator, ``32-true`` on the CPU.
 
     Returns:
-        ``{"run_dir", "checkpoint", "model", "parameters", "split", "extrap_start", metric: {...}}``
-        with, per metric, ``mean``, ``se``, ``per_step``, ``per_step_se``, ``count``. Written to
+        ``{"run_dir", "checkpoint", "model", "parameters", "split", "extrap_start", "cost",
+        metric: {...}}`` with ``cost`` as :func:`dpocc.cost.cost_record` and, per metric,
+        ``mean``, ``se``, ``per_step``, ``per_step_se``, ``count``. Written to
         ``RUN_DIR/eval/<split>_metrics.json`` and ``.csv``, and each window's values at each
         step to ``<split>_windows.npz`` (:mod:`dpocc.paired`).
     """
@@ -134,6 +140,7 @@ def evaluate_run(
     module.configure_evaluation(extrap_start)
     module.test_metrics = metric_set(module.horizon, record_windows=True)
     ids = WindowIds()
+    meter = CostMeter()
     overrides: dict[str, Any] = {"num_workers": 0}
     if data_root is not None:
         overrides["root"] = data_root
@@ -147,7 +154,7 @@ def evaluate_run(
         logger=False,
         enable_checkpointing=False,
         enable_model_summary=False,
-        callbacks=[ids],
+        callbacks=[ids, meter],
         precision=precision
         or (
             resolve_precision(cfg.trainer.get("precision", "32-true"), accelerator)
@@ -169,6 +176,7 @@ def evaluate_run(
         "split": split,
         "extrap_start": extrap_start,
         "step_seconds": step_seconds,
+        "cost": meter.record(module),
         **metrics,
     }
     out = run_dir / rundir.EVAL
@@ -211,8 +219,10 @@ def evaluate_baseline(
 
     Returns:
         The same keys as :func:`evaluate_run`: ``run_dir`` (``out_dir``), ``checkpoint`` (None),
-        ``model`` (``name``), ``parameters`` (0), ``split``, ``extrap_start``, ``step_seconds``
-        and one entry per metric.
+        ``model`` (``name``), ``parameters`` (0), ``split``, ``extrap_start``, ``step_seconds``,
+        ``cost`` (:func:`dpocc.cost.cost_record`: FLOPs as the counter sees them, 0 for the
+        baselines of :data:`dpocc.baselines.BASELINES`, which run NumPy or copies; windows per
+        second of the baseline's function on the CPU) and one entry per metric.
     """
     import torch
     from torch.utils.data import DataLoader
@@ -241,11 +251,19 @@ def evaluate_baseline(
     loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
     segments: list[str] = []
     starts: list[int] = []
+    timer = ForwardTimer()
+    timed = timer.wrap(fn)
+    flops = None
     with torch.no_grad():
         for batch in loader:
             segments += [str(s) for s in batch["segment"]]
             starts += [int(s) for s in batch["start"]]
-            pred = fn(
+            if flops is None:  # one window, once: 0 where the baseline is NumPy or copies
+                one = {k: batch[k][:1] for k in ("masses", "poses", "mask")}
+                flops = count_flops(
+                    fn, one["masses"], one["poses"], grid, extrap_start, mask=one["mask"], **options
+                )
+            pred = timed(
                 batch["masses"], batch["poses"], grid, extrap_start, mask=batch["mask"], **options
             )
             s = slice(extrap_start, None)
@@ -260,6 +278,7 @@ def evaluate_baseline(
         "split": split,
         "extrap_start": extrap_start,
         "step_seconds": step_seconds,
+        "cost": cost_record(0, flops or 0, timer.seconds, timer.windows, "cpu", batch_size),
         **res,
     }
     out.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,9 @@ dir>`` compares the jobs of a Hydra multirun instead (:mod:`dpocc.sweeps`). Base
 Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. Outputs, in
 ``--out``:
 
-- ``table1.md`` and ``table1.csv``: model, parameters, MSE x1e-2, dynamic MSE x1e-3, IS, each
+- ``table1.md`` and ``table1.csv``: model, parameters (exact), GFLOP per predicted window and
+  predicted windows per second (:mod:`dpocc.cost`, as measured by the evaluation; a footnote
+  names the machine of each row), MSE x1e-2, dynamic MSE x1e-3, IS, each
   mean +- standard error over the predicted steps (docs/decisions.md, "Standard errors"), beside the
   paper's values; then, per metric, each row's paired difference to the reference row (the double
   prong) and to the best no-skill baseline, +- its paired standard error over the test windows,
@@ -47,6 +49,8 @@ import torch
 from dpocc import paired, rundir
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
+from dpocc.cost import COST_CSV_HEAD, COST_HEAD, cost_cells, cost_csv, cost_note, machine_marks
+from dpocc.cost import format_parameters as _params
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
 from dpocc.viz import BASELINE_STYLE, DISPLAY_NAMES, eogm_to_rgb, figure3, text_inches
@@ -162,10 +166,6 @@ def _pm(metric: dict[str, Any], scale: float, digits: int = 2) -> str:
     return f"{metric['mean'] * scale:.{digits}f} ± {metric['se'] * scale:.{digits}f}"
 
 
-def _params(n: int) -> str:
-    return f"{n / 1e6:.2f}M" if n else "0"
-
-
 # The sampling standard errors (over the test windows) in table1.csv: metric, scale.
 WINDOW_SE_COLUMNS = (("mse", 1e2), ("dynamic_mse", 1e3), ("is", 1.0))
 
@@ -194,6 +194,12 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
     which measures how the metric grows with the horizon. The CSV adds the sampling standard
     error over the test windows (``*_window_se``), which shrinks with more windows.
 
+    After ``params`` (exact, thousands separated), each row's cost as its evaluation measured it
+    (``cost`` of its JSON, :mod:`dpocc.cost`): GFLOP (1e9 FLOPs) per predicted window and
+    predicted windows per second, marked ``[a]``, ``[b]``... by machine when rows were measured
+    on several; a footnote names the machine(s) and the rows without a ``cost`` (empty cells).
+    The CSV has the FLOPs unscaled, the rate, the device, machine, threads and batch size.
+
     After the paper's columns, per metric, the paired difference (:mod:`dpocc.paired`) to the
     reference row (the double prong) and to the best no-skill baseline, ± the paired standard
     error over the windows, bold where resolved (|Δ| > 2 SE); a footnote says what they are and
@@ -209,11 +215,15 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
         f" Δ {title} vs ref {unit} | Δ {title} vs best baseline {unit} |".replace("  ", " ")
         for _, title, _, unit in (PAIRED_COLUMNS if shown else ())
     )
+    costs = [r.get("cost") for r in results]  # results evaluated before dpocc measured it: None
+    marks = machine_marks(costs)
     head = (
-        "| model | params | MSE ×1e-2 | dynamic MSE ×1e-3 | IS | paper MSE ×1e-2 | "
+        "| model | params | "
+        + " | ".join(COST_HEAD)
+        + " | MSE ×1e-2 | dynamic MSE ×1e-3 | IS | paper MSE ×1e-2 | "
         "paper dynamic MSE ×1e-3 | paper IS |"
         + paired_head
-        + "\n|---|---|---|---|---|---|---|---|"
+        + "\n|---|---|---|---|---|---|---|---|---|---|"
         + "---|" * (2 * len(PAIRED_COLUMNS) * shown)
         + "\n"
     )
@@ -235,7 +245,9 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 comparison.best_baseline[m] or "",
             ]
         rows.append(
-            f"| {r['label']} | {_params(r['parameters'])} | {_pm(r['mse'], 1e2)} | "
+            f"| {r['label']} | {_params(r['parameters'])} | "
+            + " | ".join(cost_cells(costs[i], marks))
+            + f" | {_pm(r['mse'], 1e2)} | "
             f"{_pm(r['dynamic_mse'], 1e3)} | {_pm(r['is'], 1.0)} | "
             + " | ".join(paper_cells)
             + "".join(f" | {cell}" for cell in (diff_cells if shown else ()))
@@ -245,6 +257,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
             [
                 r["label"],
                 r["parameters"],
+                *cost_csv(costs[i]),
                 r["mse"]["mean"] * 1e2,
                 r["mse"]["se"] * 1e2,
                 r["dynamic_mse"]["mean"] * 1e3,
@@ -259,6 +272,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
             ]
         )
     notes = paired.notes(comparison, {m: t for m, t, _, _ in PAIRED_COLUMNS})
+    notes.append(cost_note(costs, [r["label"] for r in results]))
     md = head + "\n".join(rows) + "\n" + "".join(f"\n{note}\n" for note in notes)
     (out_dir / "table1.md").write_text(md)
     paired_csv_head = []
@@ -277,6 +291,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
             [
                 "model",
                 "parameters",
+                *COST_CSV_HEAD,
                 "mse_x1e-2",
                 "mse_se_x1e-2",
                 "dynamic_mse_x1e-3",

@@ -5,10 +5,12 @@ A multirun directory (``hydra.sweep.dir``) holds one directory per job. A job tr
 per stage in ``<job>/<stage>/``); its row is its last finished stage. Written to ``--out``:
 
 - ``sweep.md`` and ``sweep.csv``: one row per job: its number, the values of every override
-  that differs between the jobs (the swept values), the network, stage, parameters, epochs
-  trained, and the validation and test MSE, dynamic MSE and IS, each mean ± standard error
-  (Table I's: over the predicted steps; the CSV adds ``*_window_se``, the sampling error over
-  the windows, where the run's evaluation measured it).
+  that differs between the jobs (the swept values), the network, stage, parameters (exact),
+  GFLOP per predicted window and predicted windows per second (:mod:`dpocc.cost`, measured by
+  the test that gave the row's test metrics; a footnote names the machines), epochs trained,
+  and the validation and test MSE, dynamic MSE and IS, each mean ± standard error (Table I's:
+  over the predicted steps; the CSV adds ``*_window_se``, the sampling error over the windows,
+  where the run's evaluation measured it).
   Validation metrics are those of the epoch with the lowest val/mse (the checkpoint the test
   scores; ``val_best`` of ``metrics.json``). Test metrics come from ``metrics.json``
   (``test_after_fit``) or ``eval/test_metrics.json`` (``python -m dpocc.evaluate <run>``).
@@ -45,6 +47,15 @@ from matplotlib.ticker import NullFormatter, ScalarFormatter
 from omegaconf import OmegaConf
 
 from dpocc import paired, rundir
+from dpocc.cost import (
+    COST_CSV_HEAD,
+    COST_HEAD,
+    cost_cells,
+    cost_csv,
+    cost_note,
+    format_parameters,
+    machine_marks,
+)
 from dpocc.errors import ConfigError
 from dpocc.labels import STAGE_NAMES, describe_run, varying_keys
 
@@ -98,10 +109,12 @@ def _test_results(
     run: Path, summary: dict[str, Any]
 ) -> tuple[dict[str, Any] | None, paired.WindowValues | None]:
     """The job's test results and their per-window values (None where not kept): the
-    run's own test (``metrics.json``, windows in ``<run>/test_windows.npz``), else ``python -m
-    dpocc.evaluate``'s (``eval/test_metrics.json``, ``eval/test_windows.npz``)."""
+    run's own test (``metrics.json``, windows in ``<run>/test_windows.npz``, its ``cost`` beside
+    ``test``), else ``python -m dpocc.evaluate``'s (``eval/test_metrics.json``,
+    ``eval/test_windows.npz``). The results carry their ``cost`` where it was measured."""
     if summary.get("test"):
-        return summary["test"], _windows(paired.windows_path(run), summary["test"], run)
+        test = {**summary["test"], "cost": summary.get("cost")}
+        return test, _windows(paired.windows_path(run), summary["test"], run)
     evaluated = rundir.eval_metrics(run, "test")
     if not evaluated.is_file():
         return None, None
@@ -213,7 +226,11 @@ def sweep_report(
     comparison = _compare(rows, base_rows, out)
     shown = bool(comparison.windows)  # no row with per-window values: no Δ columns
 
-    head = ["job", *keys, "model", "stage", "params", "epochs"]
+    costs = [(r["test"] or {}).get("cost") for r in rows] + [
+        b["test"].get("cost") for b in base_rows
+    ]
+    marks = machine_marks(costs)
+    head = ["job", *keys, "model", "stage", "params", *COST_HEAD, "epochs"]
     for split in ("val", "test"):
         head += [f"{split} {title}" for _, title, _ in SWEEP_METRICS]
     for _, title, _ in SWEEP_METRICS if shown else ():
@@ -221,7 +238,7 @@ def sweep_report(
         unit = f" ×{unit}" if unit else ""
         head += [f"Δ test {name} vs ref{unit}", f"Δ test {name} vs best baseline{unit}"]
     md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    csv_head = ["job", *keys, "model", "stage", "parameters", "epochs"]
+    csv_head = ["job", *keys, "model", "stage", "parameters", *COST_CSV_HEAD, "epochs"]
     for split in ("val", "test"):
         for metric, _, _ in SWEEP_METRICS:
             csv_head += [f"{split}_{metric}", f"{split}_{metric}_se", f"{split}_{metric}_window_se"]
@@ -235,8 +252,10 @@ def sweep_report(
         s, d = r["summary"], r["description"]
         values = [d.overrides.get(k, "") for k in keys]
         cells = [r["job"], *values, d.name, STAGE_NAMES.get(d.stage or "", d.stage or "")]
-        cells += [f"{s.get('parameters', 0) / 1e6:.2f}M", str(s.get("epochs", ""))]
-        line = [r["job"], *values, d.name, d.stage or "", s.get("parameters"), s.get("epochs")]
+        cells += [format_parameters(s.get("parameters")), *cost_cells(costs[i], marks)]
+        cells.append(str(s.get("epochs", "")))
+        line = [r["job"], *values, d.name, d.stage or "", s.get("parameters")]
+        line += [*cost_csv(costs[i]), s.get("epochs")]
         for split in ("val", "test"):
             for metric, _, scale in SWEEP_METRICS:
                 res = (r[split] or {}).get(metric)
@@ -246,8 +265,9 @@ def sweep_report(
         md.append("| " + " | ".join(map(str, cells)) + " |")
         csv_rows.append(line)
     for i, b in enumerate(base_rows, start=len(rows)):
-        cells = ["", *([""] * len(keys)), BASELINE_NAMES[b["name"]], "", "0", ""]
-        line = ["", *([""] * len(keys)), b["name"], "", 0, ""]
+        cells = ["", *([""] * len(keys)), BASELINE_NAMES[b["name"]], "", "0"]
+        cells += [*cost_cells(costs[i], marks), ""]
+        line = ["", *([""] * len(keys)), b["name"], "", 0, *cost_csv(costs[i]), ""]
         for split in ("val", "test"):
             for metric, _, scale in SWEEP_METRICS:
                 res = b[split][metric]
@@ -258,6 +278,8 @@ def sweep_report(
         csv_rows.append(line)
     titles = {m: title for m, title, _ in SWEEP_METRICS}
     notes = paired.notes(comparison, titles)
+    labels = [f"job {r['job']}" for r in rows] + [BASELINE_NAMES[b["name"]] for b in base_rows]
+    notes.append(cost_note(costs, labels))
     text = "\n".join(md) + "\n" + "".join(f"\n{note}\n" for note in notes)
     (out / "sweep.md").write_text(text)
     with (out / "sweep.csv").open("w", newline="") as fh:

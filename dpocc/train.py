@@ -492,7 +492,7 @@ def train(
         if stray is not None:
             stray.discard()
     best, last = _checkpoints(trainer, run_dir)
-    windows = None
+    windows = meter = None
     if cfg.get("test_after_fit", True):
         if trainer.world_size == 1:  # one process sees every window: keep each one's values
             from dpocc.evaluate import WindowIds
@@ -501,6 +501,10 @@ def train(
             module.test_metrics = metric_set(module.horizon, record_windows=True)
             windows = WindowIds()
             trainer.callbacks.append(windows)
+            from dpocc.cost import CostMeter
+
+            meter = CostMeter()  # the tested network's cost (one process: every window timed)
+            trainer.callbacks.append(meter)
         trainer.test(
             module,
             datamodule=datamodule,
@@ -521,6 +525,8 @@ def train(
         "last_checkpoint": last,
         **module.results,
     }
+    if meter is not None and meter.record(module) is not None:
+        summary["cost"] = meter.record(module)
     summary = _finite(summary)
     if trainer.is_global_zero:
         if windows is not None:  # before metrics.json, which marks the run finished

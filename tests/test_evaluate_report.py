@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 from test_train import SMALL, compose_train
 
 from dpocc import evidential, paired
+from dpocc.cost import count_flops, cpu_name
 from dpocc.evaluate import evaluate_baseline, evaluate_run
 from dpocc.evaluate import main as evaluate_main
 from dpocc.forecaster import OccupancyForecaster
@@ -57,6 +58,10 @@ def test_evaluation_equals_the_runs_own_test_step(trained_runs):
             assert evaluated[name]["mean"] == pytest.approx(trained[name]["mean"], rel=1e-6)
             assert evaluated[name]["per_step"] == pytest.approx(trained[name]["per_step"], rel=1e-6)
         assert len(evaluated["mse"]["per_step"]) == 3  # frames 5, 6, 7 of 8
+        # the same cost measured by the run's own test and by the evaluation
+        cost, own = evaluated["cost"], json.loads((run / "metrics.json").read_text())["cost"]
+        assert cost["flops_per_window"] == own["flops_per_window"] > 0
+        assert cost["parameters"] == evaluated["parameters"] == own["parameters"]
         assert (run / "eval" / "test_metrics.csv").read_text().count("\n") == 3 + 2
         # every window's values, with its identity, beside the JSON
         windows = paired.load_windows(run / "eval" / "test_windows.npz")
@@ -92,6 +97,10 @@ def test_double_prong_metrics_use_the_renormalized_fusion(trained_runs, toy_data
     assert torch.allclose(evaluated, dempster, atol=1e-5)
     assert raw.conflict[:, 5:].max() > 0  # renormalization changed something: the test can fail
     assert not torch.allclose(evaluated, raw.masses[:, 5:], atol=1e-6)
+
+
+def md_of(out: Path) -> str:
+    return (out / "table1.md").read_text()
 
 
 def _table_lines(md: str) -> list[str]:
@@ -141,7 +150,11 @@ def test_table_and_curves_from_fake_runs(tmp_path):
     # results without per-window values: no paired columns, and a footnote says why
     assert "Δ" not in lines[0] and "No Δ for any row: no per-window values" in md
     # mean of 3.0 * (1 + 0.1 k), k < 15, is 3.0 * 1.7 = 5.1 (x1e-2 for MSE), SE 1 % of it
-    assert "| Double-prong | 1.88M | 5.10 ± 0.05 | 5.10 ± 0.05 | 5.10 ± 0.05 |" in lines[2]
+    # parameters exact; no cost measured for these results: empty cells, and a footnote says so
+    assert (
+        "| Double-prong | 1,878,716 |  |  | 5.10 ± 0.05 | 5.10 ± 0.05 | 5.10 ± 0.05 |" in lines[2]
+    )
+    assert "No cost for Double-prong, PredNet: evaluated before" in md
     assert f"{PAPER_TABLE['DoubleProng'][1]:.2f}" in lines[2]
     csv_rows = (tmp_path / "table1.csv").read_text().strip().splitlines()
     assert len(csv_rows) == 3 and csv_rows[0].startswith("model,parameters,mse_x1e-2")
@@ -164,8 +177,10 @@ def test_table_and_curves_with_baseline_rows(tmp_path):
     lines = _table_lines(table1(results, tmp_path))
     assert len(lines) == 2 + 4
     # mean of 4.0 * (1 + 0.1 k) over 15 steps is 4.0 * 1.7 = 6.8; no paper values.
-    assert lines[3] == "| Persistence | 0 | 6.80 ± 0.07 | 6.80 ± 0.07 | 6.80 ± 0.07 |  |  |  |"
-    assert lines[5].startswith("| Vacuous | 0 | 15.30 ± 0.15 |")
+    assert lines[3] == (
+        "| Persistence | 0 |  |  | 6.80 ± 0.07 | 6.80 ± 0.07 | 6.80 ± 0.07 |  |  |  |"
+    )
+    assert lines[5].startswith("| Vacuous | 0 |  |  | 15.30 ± 0.15 |")
     with (tmp_path / "table1.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["model"] for r in rows] == labels
@@ -202,6 +217,19 @@ def test_baseline_evaluation_cli_writes_a_runs_keys(trained_runs, toy_dataset, t
         assert len(res[name]["per_step"]) == 3  # frames 5, 6, 7 of 8, as the network's
     assert res["model"] == "persistence" and res["parameters"] == 0 and res["checkpoint"] is None
     assert res["extrap_start"] == 5 and res["split"] == "test"
+    cost = run_res["cost"]  # the network's cost, measured on the windows it scored
+    assert cost["parameters"] == run_res["parameters"] and cost["device"] == "cpu"
+    assert cost["machine"] == cpu_name() and cost["threads"] == torch.get_num_threads()
+    assert cost["windows"] == len(ShardDataset(toy_dataset, "test")) and cost["forward_seconds"] > 0
+    assert cost["windows_per_second"] == pytest.approx(cost["windows"] / cost["forward_seconds"])
+    assert cost["torch"] == torch.__version__
+    module = OccupancyForecaster.load_from_checkpoint(
+        run_res["checkpoint"], map_location="cpu", weights_only=False
+    )
+    module.configure_evaluation(5)
+    item = ShardDataset(toy_dataset, "test")[0]  # one window, evaluated recursively from 5 inputs
+    assert cost["flops_per_window"] == count_flops(module, item["masses"][None], item["mask"][None])
+    assert res["cost"]["flops_per_window"] == 0 and res["cost"]["windows_per_second"] > 0
     base_csv = (out / "test_metrics.csv").read_text().splitlines()
     assert base_csv[0] == run_csv[0] and len(base_csv) == len(run_csv) == 3 + 2
     # The same windows as the networks: a direct computation of the per-step MSE of p(O).
@@ -275,6 +303,11 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
         "| Constant velocity",
     ]
     assert all(line.split(" | ")[1] == "0" for line in table[3:])
+    # the cost columns: measured for every row, on this machine, named in the footnote
+    assert table[0].startswith("| model | params | GFLOP/window | windows/s | MSE")
+    assert all(float(line.split(" | ")[3].replace(",", "")) > 0 for line in table[2:])
+    assert float(table[2].split(" | ")[2]) > 0 and table[3].split(" | ")[2] == "0"
+    assert f"on {cpu_name()} (cpu, {torch.get_num_threads()} thread" in md_of(out)
     # every row has per-window values: paired columns, no row without them
     md = (out / "table1.md").read_text()
     assert "Δ MSE vs best baseline ×1e-2" in table[0] and "No Δ" not in md

@@ -237,12 +237,22 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
     md, *notes = (out / "sweep.md").read_text().strip().split("\n\n")
     md = md.splitlines()
     assert md[2] == (
-        "| 0 | 1 | Double-prong | stage 2 | 0.21M | 3 | 2.00 ± 0.20 | 40.00 ± 4.00 | 0.06 ± 0.01 "
-        "| 4.00 ± 0.40 | 80.00 ± 8.00 | 0.12 ± 0.01 |" + "  |" * 6  # no per-window values: no Δ
+        "| 0 | 1 | Double-prong | stage 2 | 212,156 |  |  | 3 | 2.00 ± 0.20 | 40.00 ± 4.00 "
+        "| 0.06 ± 0.01 | 4.00 ± 0.40 | 80.00 ± 8.00 | 0.12 ± 0.01 |"
+        + "  |"
+        * 6  # no per-window values: no Δ
     )
     assert len(md) == 2 + 3 + 4  # head, three jobs, four baselines; the stopped job left out
     assert md[0].endswith("| Δ test IS vs ref | Δ test IS vs best baseline |")
     assert any("No Δ for job 0, job 1, job 2" in n for n in notes)
+    # the jobs' metrics.json have no cost (written before it was measured); the baselines do
+    cost_note = next(n for n in notes if n.startswith("params:"))
+    assert "No cost for job 0, job 1, job 2:" in cost_note
+    persistence = [c.strip() for c in md[5].strip("|").split("|")]
+    assert persistence[2] == "Persistence" and persistence[4:6] == ["0", "0"]
+    assert float(persistence[6].replace(",", "")) > 0  # windows per second
+    assert rows[0]["flops_per_window"] == "" and rows[3]["flops_per_window"] == "0"
+    assert float(rows[3]["windows_per_second"]) > 0 and rows[3]["cost_device"] == "cpu"
     assert (out / "sweep.png").stat().st_size > 10_000
     # the baselines against the best of them, on their per-window values
     best = min(rows[3:], key=lambda r: float(r["test_mse"]))
