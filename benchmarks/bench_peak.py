@@ -21,7 +21,6 @@ is the fastest of several repeats.
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 import time
 from pathlib import Path
@@ -34,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from training_step import build_training_step
 
+from dpocc.cost import cpu_name
 from dpocc.precision import cpu_bf16_flags
 
 MODELS = ("double_prong", "prednet", "predrnnpp", "mim", "simvp", "tau")
@@ -48,16 +48,6 @@ def fastest(fn, repeats: int) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def peaks(repeats: int) -> dict[str, float]:
