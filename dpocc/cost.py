@@ -221,8 +221,7 @@ COST_CSV_HEAD = (
 def _machine_key(cost: Mapping[str, Any]) -> str:
     return (
         f"{cost.get('machine', '?')} ({cost.get('device', '?')}, {cost.get('threads', '?')} "
-        f"thread{'s' if cost.get('threads') != 1 else ''}, batch {cost.get('batch_size', '?')}, "
-        f"torch {cost.get('torch', '?')})"
+        f"thread{'s' if cost.get('threads') != 1 else ''}, torch {cost.get('torch', '?')})"
     )
 
 
@@ -274,12 +273,12 @@ def cost_note(costs: Sequence[Mapping[str, Any] | None], labels: Sequence[str]) 
         "pass of one window (torch.utils.flop_counter: convolutions and matrix products, 2 per "
         "multiply-add; 0 for the baselines, whose NumPy and copies it does not see). "
         "windows/s: predicted windows per second of the forward pass alone over the scored "
-        "windows (no metrics), on "
+        "windows (no metrics; batch sizes in the CSV)"
     )
     if not marks:
-        return text + "no machine: no row has a cost measurement."
-    if len(marks) == 1:
-        text += f"{next(iter(marks))}."
+        text += "."
+    elif len(marks) == 1:
+        text += f", on {next(iter(marks))}."
     else:
         parts = []
         for key, mark in marks.items():
@@ -287,7 +286,7 @@ def cost_note(costs: Sequence[Mapping[str, Any] | None], labels: Sequence[str]) 
                 lab for c, lab in zip(costs, labels, strict=True) if c and _machine_key(c) == key
             ]
             parts.append(f"[{mark}] {key}: {', '.join(rows)}")
-        text += "several machines; " + "; ".join(parts) + "."
+        text += ", on several machines; " + "; ".join(parts) + "."
     missing = [lab for c, lab in zip(costs, labels, strict=True) if not c]
     if missing:
         text += (

@@ -76,11 +76,11 @@ def test_cells_and_footnote_name_each_machine():
     marks = machine_marks(one)
     assert cost_cells(one[0], marks) == ["3.45", "57.3"] and cost_cells(None, marks) == ["", ""]
     note = cost_note(one, ["Double-prong", "PredNet"])
-    assert "on CPU A (cpu, 2 threads, batch 8, torch 2.0)." in note
+    assert "on CPU A (cpu, 2 threads, torch 2.0)." in note
     assert "No cost for PredNet" in note
     two = [_cost("CPU A", 57.31), _cost("GPU B", 1200.0, 0), _cost("CPU A", 9.0)]
     marks = machine_marks(two)
     assert [cost_cells(c, marks)[1] for c in two] == ["57.3 [a]", "1,200 [b]", "9.00 [a]"]
     note = cost_note(two, ["x", "y", "z"])
-    assert "[a] CPU A (cpu, 2 threads, batch 8, torch 2.0): x, z" in note
+    assert "[a] CPU A (cpu, 2 threads, torch 2.0): x, z" in note
     assert "[b] GPU B" in note and "No cost" not in note

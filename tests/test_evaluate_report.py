@@ -157,7 +157,10 @@ def test_table_and_curves_from_fake_runs(tmp_path):
     assert "No cost for Double-prong, PredNet: evaluated before" in md
     assert f"{PAPER_TABLE['DoubleProng'][1]:.2f}" in lines[2]
     csv_rows = (tmp_path / "table1.csv").read_text().strip().splitlines()
-    assert len(csv_rows) == 3 and csv_rows[0].startswith("model,parameters,mse_x1e-2")
+    assert len(csv_rows) == 3 and csv_rows[0].startswith(
+        "model,parameters,flops_per_window,windows_per_second,cost_device,cost_machine,"
+        "cost_threads,cost_batch_size,mse_x1e-2"
+    )
     figure4(results, tmp_path / "figure4.png")
     assert (tmp_path / "figure4.png").stat().st_size > 10_000
 

@@ -161,19 +161,19 @@ def test_table1_paired_columns_hand_case(tmp_path):
     )
     cells = [_cells(line) for line in lines[2:]]
     assert [c[0] for c in cells] == ["Double-prong", "PredNet", "Persistence", "Vacuous"]
-    # the paper's three columns stay where they were
-    assert cells[0][5:8] == ["3.17", "2.03", "5.86"] and cells[2][5:8] == ["", "", ""]
+    # the paper's three columns stay where they were, after params and the two cost columns
+    assert cells[0][7:10] == ["3.17", "2.03", "5.86"] and cells[2][7:10] == ["", "", ""]
     d_net = np.array([0.5, 0.5, 0.6])  # PredNet - double prong, per window
     se_net = d_net.std(ddof=1) / np.sqrt(3)  # 0.0333: resolved
-    assert cells[1][8] == f"**+{d_net.mean():.3f} ± {se_net:.3f}**" == "**+0.533 ± 0.033**"
+    assert cells[1][10] == f"**+{d_net.mean():.3f} ± {se_net:.3f}**" == "**+0.533 ± 0.033**"
     d_pers = np.array([1.5, 1.0, 2.0])  # persistence - double prong
-    assert cells[2][8] == f"**+1.50 ± {d_pers.std(ddof=1) / np.sqrt(3):.2f}**"
-    assert cells[0][8] == "ref" and cells[2][9] == "ref"  # each against itself
+    assert cells[2][10] == f"**+1.50 ± {d_pers.std(ddof=1) / np.sqrt(3):.2f}**"
+    assert cells[0][10] == "ref" and cells[2][11] == "ref"  # each against itself
     d_dp = -d_pers  # double prong - persistence, the best baseline (lowest mean)
-    assert cells[0][9] == f"**{d_dp.mean():+.2f} ± {d_dp.std(ddof=1) / np.sqrt(3):.2f}**"
-    assert cells[3][8] == "**+5.00 ± 0.00**"  # the same offset in every window
+    assert cells[0][11] == f"**{d_dp.mean():+.2f} ± {d_dp.std(ddof=1) / np.sqrt(3):.2f}**"
+    assert cells[3][10] == "**+5.00 ± 0.00**"  # the same offset in every window
     # IS (unit 1) shows the same numbers as MSE x1e-2, in its own columns
-    assert cells[1][12] == cells[1][8]
+    assert cells[1][14] == cells[1][10]
     assert "reference row, Double-prong" in notes[0] and "over the 3 test windows" in notes[0]
     assert "**Bold**: resolved, |Δ| > 2 SE" in notes[0] and "MSE: Persistence" in notes[0]
     with (tmp_path / "table1.csv").open() as fh:
@@ -210,8 +210,8 @@ def test_table1_old_results_seeds_and_mismatched_windows(tmp_path, capsys):
     # the two seeds are one configuration: per window (0.3, 0.4, 0.5), averaged first
     d = np.array([0.3, 0.4, 0.5])
     expected = f"**+{d.mean():.3f} ± {d.std(ddof=1) / np.sqrt(3):.3f}**"  # SE 0.058
-    assert cells[2][8] == cells[3][8] == expected
-    assert cells[1][8:] == [""] * 6  # MIM: no per-window values
+    assert cells[2][10] == cells[3][10] == expected
+    assert cells[1][10:] == [""] * 6  # MIM: no per-window values
     assert any("No Δ for MIM" in n for n in notes)
     assert any("seeds per row: 1, 0, 2, 2" in n for n in notes)
     assert any(
