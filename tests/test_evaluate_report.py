@@ -462,7 +462,8 @@ def test_table2_and_reliability_diagram(tmp_path):
         rows = list(csv.DictReader(fh))
     assert float(rows[2]["ap"]) == pytest.approx(0.25) and rows[1]["ap"] == ""
     assert float(rows[2]["dynamic_ece_pooled"]) == pytest.approx(0.25)
-    assert (tmp_path / "table1.md").read_text().splitlines()[0].count("|") == 9  # Table I as is
+    # Table I as it was, with the two cost columns: model, params, cost x 2, 3 metrics, 3 paper
+    assert (tmp_path / "table1.md").read_text().splitlines()[0].count("|") == 11
     fig = reliability_figure(results, tmp_path / "reliability.png")
     assert len([ax for ax in fig.axes if ax.get_visible()]) == 2 * 2  # 2 rows, twin count axes
     assert (tmp_path / "reliability.png").stat().st_size > 10_000

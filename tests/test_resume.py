@@ -41,6 +41,15 @@ def _strict_json(path: Path) -> dict:
     return json.loads(path.read_text(), parse_constant=no_constant)
 
 
+def _results(path: Path) -> dict:
+    """metrics.json without the test's timings (its cost's windows per second and forward
+    seconds measure the machine, not the run)."""
+    out = _strict_json(path)
+    for key in ("windows_per_second", "forward_seconds"):
+        out.get("cost", {}).pop(key, None)
+    return out
+
+
 def _snapshot(root: Path) -> dict[str, tuple[str, int]]:
     """Every path under ``root`` with its content hash and modification time."""
     out = {}
@@ -208,7 +217,7 @@ def test_signal_mid_epoch_then_resume_equals_an_uninterrupted_run(
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
-    assert _strict_json(run / "metrics.json") == _strict_json(reference / "metrics.json")
+    assert _results(run / "metrics.json") == _results(reference / "metrics.json")
     assert _scalars(run) == _scalars(reference)  # no step twice, none missing
     assert not interrupted.exists()  # superseded
 
@@ -237,7 +246,7 @@ def test_signal_in_the_last_step_of_an_epoch_resumes_from_last_ckpt(
     assert last["global_step"] == step + 1
     assert not (run / "metrics.json").exists()  # stopped before the test
     _resume(run)
-    assert _strict_json(run / "metrics.json") == _strict_json(reference / "metrics.json")
+    assert _results(run / "metrics.json") == _results(reference / "metrics.json")
     assert _scalars(run) == _scalars(reference)
 
 

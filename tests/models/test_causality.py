@@ -5,16 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-MODELS = (
-    "prednet",
-    "double_prong",
-    "predrnnpp",
-    "predrnnpp_paper",
-    "mim",
-    "mim_paper",
-    "simvp",
-    "tau",
-)
+from tests.models.names import MODELS
+
 T = 5
 
 

@@ -6,17 +6,7 @@ import pytest
 import torch
 
 from dpocc import evidential
-
-MODELS = (
-    "prednet",
-    "double_prong",
-    "predrnnpp",
-    "predrnnpp_paper",
-    "mim",
-    "mim_paper",
-    "simvp",
-    "tau",
-)
+from tests.models.names import MODELS
 
 
 @pytest.mark.parametrize("name", MODELS)

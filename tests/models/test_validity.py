@@ -9,17 +9,7 @@ import torch
 
 from dpocc import evidential
 from dpocc.models import residual_masses, valid_masses
-
-MODELS = (
-    "prednet",
-    "double_prong",
-    "predrnnpp",
-    "predrnnpp_paper",
-    "mim",
-    "mim_paper",
-    "simvp",
-    "tau",
-)
+from tests.models.names import MODELS
 
 
 def test_valid_masses_by_hand():
