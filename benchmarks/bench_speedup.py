@@ -68,7 +68,7 @@ def ask(child: subprocess.Popen) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--baseline", type=Path, required=True, help="source tree of the old commit")
+    p.add_argument("--baseline", type=Path, help="source tree of the old commit")
     p.add_argument("--models", default="double_prong,prednet,predrnnpp,mim")
     p.add_argument("--size", default="demo", help="size preset (dpocc/conf/size)")
     p.add_argument("--stage", default="one_step", help="one_step or recursive")
@@ -81,6 +81,11 @@ def main() -> None:
         help="experiment preset the step is built with ('' for none): cpu_study, demo, ...",
     )
     args = p.parse_args()
+    if args.baseline is None:  # make bench runs every script without arguments
+        print("bench_speedup: no --baseline given, nothing to compare; e.g.")
+        print("  git worktree add /tmp/dpocc-old <commit> && python benchmarks/bench_speedup.py")
+        print("  --baseline /tmp/dpocc-old")
+        return
     if not (args.baseline / "dpocc" / "__init__.py").is_file():
         p.error(f"--baseline {args.baseline}: not a dpocc source tree (no dpocc/__init__.py)")
 
