@@ -22,6 +22,7 @@ from typing import Any
 import lightning as L
 import torch
 from hydra.utils import instantiate
+from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.trainer.states import TrainerFn
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
@@ -374,8 +375,7 @@ class OccupancyForecaster(L.LightningModule):
     def on_fit_start(self) -> None:
         if self.trainer.ckpt_path:  # a resumed run: its first part logged them at step 0
             return
-        log_hp = getattr(self.logger, "log_hyperparams", None)
-        if log_hp is not None and hasattr(self.logger, "experiment"):
+        if self.loggers:
             initial_hp_metrics = {f"hp/val_{n}": float("nan") for n in METRIC_NAMES}
             initial_hp_metrics.update({f"hp/test_{n}": float("nan") for n in METRIC_NAMES})
             params = {
@@ -388,4 +388,10 @@ class OccupancyForecaster(L.LightningModule):
             }
             params.update({k: v for k, v in self.hparams.items() if k not in params})
             params.update(self.run_hparams)
-            log_hp(params, initial_hp_metrics)
+            for logger in self.loggers:
+                # TensorBoard's HPARAMS tab needs the hp/ metrics beside the parameters; the CSV
+                # logger takes the parameters alone
+                if isinstance(logger, TensorBoardLogger):
+                    logger.log_hyperparams(params, initial_hp_metrics)
+                else:
+                    logger.log_hyperparams(params)

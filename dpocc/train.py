@@ -245,16 +245,27 @@ def load_init_weights(module: OccupancyForecaster, path: str | Path) -> None:
 
 
 def _instantiate_dict(
-    group: DictConfig | None, extra: dict[type, dict[str, Any]] | None = None
+    group: DictConfig | None,
+    extra: dict[type, dict[str, Any]] | None = None,
+    name: str = "callbacks",
 ) -> list[Any]:
-    """Instantiate every entry of a callbacks or logger group; ``extra`` maps a target class to
-    keyword arguments it gets."""
+    """Instantiate every entry of a callbacks or logger group (``name``, for messages); an entry
+    set to null or false is off. ``extra`` maps a target class to keyword arguments it gets.
+
+    Raises:
+        ConfigError: an entry that is neither off nor a config with ``_target_``.
+    """
     if not group:
         return []
     out = []
-    for v in group.values():
-        if v is None:
+    for key, v in group.items():
+        if v is None or v is False:
             continue
+        if not isinstance(v, DictConfig) or "_target_" not in v:
+            raise ConfigError(
+                f"{name}.{key}={v!r}: expected a config with _target_, or null / false to turn "
+                "it off"
+            )
         cls = hydra.utils.get_class(v._target_)
         kwargs = next((kw for c, kw in (extra or {}).items() if issubclass(cls, c)), {})
         out.append(hydra.utils.instantiate(v, **kwargs))
@@ -318,7 +329,7 @@ def build(
         cfg.trainer,
         precision=resolve_precision(cfg.trainer.precision, str(cfg.trainer.accelerator)),
         callbacks=all_callbacks,
-        logger=_instantiate_dict(cfg.get("logger"), logger_kwargs) or False,
+        logger=_instantiate_dict(cfg.get("logger"), logger_kwargs, "logger") or False,
         default_root_dir=str(cfg.run_dir),
         plugins=[AtomicCheckpointIO()],
         enable_autolog_hparams=False,  # the module logs them, with the hp/ metrics

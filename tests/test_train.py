@@ -367,3 +367,17 @@ def test_alpha_multirun_gives_one_run_directory_per_value(toy_dataset, tmp_path)
         assert "val/prediction" in acc.Tags()["images"]
         hp_files = list((run / "tb").glob("events.out.tfevents.*"))
         assert any(b"_hparams_/experiment" in f.read_bytes() for f in hp_files)
+
+
+def test_a_callback_set_to_false_is_off_and_the_csv_logger_alone_works(toy_dataset, tmp_path):
+    """callbacks.progress=false once crashed ('bool' object has no attribute '_target_'), and
+    logger=csv alone crashed in log_hyperparams."""
+    train(_cfg(tmp_path, toy_dataset, "prednet", ["+callbacks.progress=false", "logger=csv"]))
+    assert (tmp_path / "metrics.json").is_file()
+    assert (tmp_path / "csv" / "metrics.csv").is_file()
+    assert "alpha" in (tmp_path / "csv" / "hparams.yaml").read_text()
+
+
+def test_a_callback_that_is_not_a_config_is_named(toy_dataset, tmp_path):
+    with pytest.raises(ConfigError, match=r"callbacks\.progress=7: expected a config"):
+        train(_cfg(tmp_path / "r", toy_dataset, "prednet", ["+callbacks.progress=7"]))
