@@ -801,6 +801,18 @@ def _thresholds(n: int, device: torch.device, dtype: torch.dtype) -> torch.Tenso
     return torch.linspace(0, 1, n, device=device).to(dtype)
 
 
+def _count_at_most(edges: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """``torch.searchsorted(edges, p, right=True)`` (int64, ``p``'s shape: how many of the
+    ``n`` sorted ``edges``, about ``linspace(0, 1, n)``, are <= each ``p`` in [0, 1]), computed
+    as ``floor(p (n - 1)) + 1`` and corrected by one where rounding put it off: a third of
+    searchsorted's time on CPU."""
+    n = edges.numel()
+    k = (p * (n - 1)).floor_().long().add_(1).clamp_(0, n)
+    up = (k < n) & (edges[k.clamp(max=n - 1)] <= p)  # one more edge at or below p
+    down = (k > 0) & (edges[(k - 1).clamp(min=0)] > p)  # the last edge counted is above p
+    return k + up.long() - down.long()
+
+
 def _occupancy_sums(
     p: torch.Tensor,
     t: torch.Tensor,
@@ -824,36 +836,27 @@ def _occupancy_sums(
         ``p + t - p * t``.
     """
     g = torch.broadcast_to(group, p.shape)
+    if keep is not None:  # the kept cells alone (the dynamic cells: a few percent)
+        p, t, g = p[keep], t[keep], g[keep]
+    p, t, g = p.reshape(-1), t.reshape(-1), g.reshape(-1)
     ti = t.long()
     lt = thresholds + 1
     # index k = number of thresholds <= p: p >= thresholds[i] exactly when i < k
-    k = torch.searchsorted(_thresholds(thresholds, p.device, p.dtype), p, right=True)
-    code = (g * lt + k) * 2 + ti
-    b = (p * bins).long().clamp_(0, bins - 1)
-    bcode = g * bins + b
-    tf = t.to(torch.float64)
+    k = _count_at_most(_thresholds(thresholds, p.device, p.dtype), p)
+    hist = torch.bincount((g * lt + k) * 2 + ti, minlength=n_groups * lt * 2)
+    bcode = g * bins + (p * bins).long().clamp_(0, bins - 1)
+    # bincount sums serially: the same bits at any thread count
+    per_t = torch.bincount(bcode * 2 + ti, minlength=n_groups * bins * 2).view(n_groups, bins, 2)
     pf = p.to(torch.float64)
-    both = pf * tf
-    if keep is not None:
-        trash = n_groups * lt * 2
-        code = torch.where(keep, code, trash)
-        bcode = torch.where(keep, bcode, n_groups * bins)
-        kf = keep.to(torch.float64)
-        pf, tf, both = pf * kf, tf * kf, both * kf
-    hist = torch.bincount(code.reshape(-1), minlength=n_groups * lt * 2 + 1)
-    nb = n_groups * bins + 1
-    flat = bcode.reshape(-1)
-    bin_count = torch.bincount(flat, minlength=nb)[:-1]
-    bin_p = torch.bincount(flat, weights=pf.reshape(-1), minlength=nb)[:-1]
-    bin_t = torch.bincount(flat, weights=tf.reshape(-1), minlength=nb)[:-1]
-    gflat = g.reshape(-1)  # bincount sums serially: the same bits at any thread count
-    inter = torch.bincount(gflat, weights=both.reshape(-1), minlength=n_groups)
-    union = torch.bincount(gflat, weights=(pf + tf - both).reshape(-1), minlength=n_groups)
+    bin_p = torch.bincount(bcode, weights=pf, minlength=n_groups * bins).view(n_groups, bins)
+    bin_t = per_t[..., 1].to(torch.float64)
+    inter = torch.bincount(g[t], weights=pf[t], minlength=n_groups)  # sum of p * t
+    union = bin_p.sum(-1) + bin_t.sum(-1) - inter  # sum of p + t - p * t
     return {
-        "hist": hist[: n_groups * lt * 2].view(n_groups, lt, 2),
-        "bin_count": bin_count.view(n_groups, bins),
-        "bin_p": bin_p.view(n_groups, bins),
-        "bin_t": bin_t.view(n_groups, bins),
+        "hist": hist.view(n_groups, lt, 2),
+        "bin_count": per_t.sum(-1),
+        "bin_p": bin_p,
+        "bin_t": bin_t,
         "inter": inter,
         "union": union,
     }

@@ -715,3 +715,19 @@ def test_occupancy_scores_binned_equal_torchmetrics_and_approach_the_exact_curve
             b = np.minimum((pn * 10).astype(int), 9)
             ece = sum(abs(pn[b == k].sum() - tn[b == k].sum()) for k in range(10)) / len(pn)
             assert float(res["ece"]["per_step"][step]) == pytest.approx(ece, rel=1e-9)
+
+
+def test_the_threshold_count_equals_searchsorted():
+    from dpocc.metrics import _count_at_most, _thresholds
+
+    for dtype in (torch.float32, torch.float64):
+        edges = _thresholds(200, torch.device("cpu"), dtype)
+        p = torch.cat(
+            [
+                torch.rand(100_000, dtype=dtype),
+                edges,  # exactly on every threshold
+                torch.nextafter(edges, torch.full_like(edges, -1.0)).clamp(0, 1),  # just below
+                torch.tensor([0.0, 1.0], dtype=dtype),
+            ]
+        )
+        assert torch.equal(_count_at_most(edges, p), torch.searchsorted(edges, p, right=True))
