@@ -576,9 +576,35 @@ def main() -> None:
     _hydra_main()
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that the running segments' cleanup runs."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise _Terminated
+
+
+STOPPED = (
+    "dpocc.generate: stopped by {how}; the finished segments are kept, and the same command "
+    "again resumes after them"
+)
+
+
 def _hydra_entry(cfg: Any) -> None:
-    with one_line_errors("dpocc.generate"):
-        generate(cfg)
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        with one_line_errors("dpocc.generate"):
+            generate(cfg)
+    except KeyboardInterrupt:
+        print(STOPPED.format(how="Ctrl-C"), file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
+    except _Terminated:
+        print(STOPPED.format(how="SIGTERM"), file=sys.stderr, flush=True)
+        raise SystemExit(143) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _hydra_main() -> None:

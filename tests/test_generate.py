@@ -466,3 +466,28 @@ def test_simulator_moving_objects_agree_with_true_speeds():
         checked += int(fast.sum() + slow.sum())
         prev = cur
     assert checked > 5
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_terminated_generate_says_how_to_resume(tmp_path, workers):
+    conf = tmp_path / "conf"
+    write_toy_source_config(conf, num_segments=5, frames_per_segment=40, beams=16, columns=256)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        _cli(conf, out, "progress=false", f"workers={workers}"),
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    seg_dir = out / "segments"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (seg_dir.exists() and any(seg_dir.iterdir())):
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143
+    assert "stopped by SIGTERM" in err and "same command again resumes" in err
+    assert "Traceback" not in err and "leaked semaphore" not in err
