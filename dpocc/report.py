@@ -57,7 +57,7 @@ from dpocc.cost import COST_CSV_HEAD, COST_HEAD, cost_cells, cost_csv, cost_note
 from dpocc.cost import format_parameters as _params
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
-from dpocc.metrics import HIGHER_IS_BETTER
+from dpocc.occupancy_scores import HIGHER_IS_BETTER
 from dpocc.viz import BASELINE_STYLE, DISPLAY_NAMES, eogm_to_rgb, figure3, text_inches
 
 __all__ = [

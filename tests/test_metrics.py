@@ -718,7 +718,7 @@ def test_occupancy_scores_binned_equal_torchmetrics_and_approach_the_exact_curve
 
 
 def test_the_threshold_count_equals_searchsorted():
-    from dpocc.metrics import _count_at_most, _thresholds
+    from dpocc.occupancy_scores import _count_at_most, _thresholds
 
     for dtype in (torch.float32, torch.float64):
         edges = _thresholds(200, torch.device("cpu"), dtype)
