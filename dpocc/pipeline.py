@@ -22,10 +22,13 @@ step (exit status 1; ``HYDRA_FULL_ERROR=1`` shows the tracebacks).
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +45,24 @@ CONF_DIR = _CONF / "pipeline"
 STAGES = ("one_step", "recursive")
 
 
-def _run(cmd: list[str]) -> None:
-    print(f"\n$ {shlex.join(cmd)}", flush=True)
+def _run(cmd: list[str], log: Path | None = None) -> float:
+    """Runs one step; returns its seconds. With ``log``, the step's output goes to that file
+    (parallel steps: their outputs would interleave) and its last lines are shown if it fails."""
+    print(f"\n$ {shlex.join(cmd)}" + (f"\n  (output: {log})" if log else ""), flush=True)
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True)
-    print(f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+    if log is None:
+        subprocess.run(cmd, check=True)
+    else:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("a") as out:
+            done = subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT)
+        if done.returncode:
+            tail = log.read_text(errors="replace").splitlines()[-15:]
+            print("\n".join(f"  | {line}" for line in tail), flush=True)
+            done.check_returncode()
+    seconds = time.perf_counter() - t0
+    print(f"  ({seconds:.0f} s{f': {log.stem}' if log else ''})", flush=True)
+    return seconds
 
 
 class Pipeline:
@@ -71,9 +87,29 @@ class Pipeline:
         self.out = Path(str(cfg.out))
         self.data_root = Path(str(cfg.get("data_root") or self.out / "data"))
         self.python = sys.executable
+        self.jobs = cfg.get("jobs", 1)
+        if not isinstance(self.jobs, int) or isinstance(self.jobs, bool) or self.jobs < 1:
+            raise ConfigError(f"{path}: jobs={self.jobs!r} is not a positive integer")
+        for model in cfg.models:
+            self.seeds(str(model))  # checked before anything runs
+        self._lock = threading.Lock()
+        self._failed = threading.Event()
 
-    def run_dir(self, model: str, stage: str) -> Path:
-        return self.out / "runs" / model / stage
+    def seeds(self, model: str) -> list[int | None]:
+        """The seeds the preset trains ``model`` with (its ``seeds:`` entry); ``[None]``: one run
+        with the training config's own seed."""
+        seeds = (self.cfg.get("seeds") or {}).get(model)
+        if seeds is None:
+            return [None]
+        if not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
+            raise ConfigError(f"pipeline preset: seeds.{model}={list(seeds)} is not a list of ints")
+        return list(seeds)
+
+    def run_dir(self, model: str, stage: str, seed: int | None = None) -> Path:
+        """``<out>/runs/<model>/<stage>``, or ``<out>/runs/<model>/seed<k>/<stage>`` for a model
+        the preset trains with several seeds."""
+        runs = self.out / "runs" / model
+        return (runs if seed is None else runs / f"seed{seed}") / stage
 
     def baseline_dir(self, name: str) -> Path:
         return self.out / "baselines" / name
@@ -123,13 +159,21 @@ class Pipeline:
             ]
         )
 
-    def train(self, model: str, stage: str) -> Path:
-        run = self.run_dir(model, stage)
+    def _log(self, model: str, stage: str, seed: int | None) -> Path | None:
+        """Where a training or evaluation step writes its output when steps run in parallel."""
+        if self.jobs == 1:
+            return None
+        name = model if seed is None else f"{model}-seed{seed}"
+        return self.out / "logs" / f"{name}-{stage}.log"
+
+    def train(self, model: str, stage: str, seed: int | None = None) -> Path:
+        run = self.run_dir(model, stage, seed)
         if (run / rundir.METRICS).is_file():
             print(f"done already: {run}")
             return run
+        log = self._log(model, stage, seed)
         if (run / rundir.CONFIG).is_file():  # started: everything else comes from its config
-            _run([self.python, "-m", "dpocc.train", f"resume={run}"])
+            self._timed(run, _run([self.python, "-m", "dpocc.train", f"resume={run}"], log))
             return run
         cmd = [
             self.python,
@@ -142,22 +186,45 @@ class Pipeline:
             f"hydra.run.dir={run}",
             *(self.cfg.get("model_overrides") or {}).get(model, []),
         ]
+        if seed is not None:
+            cmd.append(f"seed={seed}")
         if stage == "recursive":
-            cmd.append(f"init_from={self._stage1_checkpoint(model)}")
-        _run(cmd)
+            cmd.append(f"init_from={self._stage1_checkpoint(model, seed)}")
+        self._timed(run, _run(cmd, log))
         return run
 
-    def _stage1_checkpoint(self, model: str) -> Path:
-        return rundir.find_checkpoint(self.run_dir(model, "one_step"), "best")
+    def _timed(self, run: Path, seconds: float) -> None:
+        """Adds a training step's wall-clock seconds to ``<out>/timings.json`` (a resumed run
+        adds its second part)."""
+        with self._lock:
+            path = self.out / "timings.json"
+            times = json.loads(path.read_text()) if path.is_file() else {}
+            key = str(run.relative_to(self.out))
+            times[key] = round(times.get(key, 0.0) + seconds, 1)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
+            tmp.replace(path)
 
-    def evaluate(self, run: Path) -> None:
+    def _stage1_checkpoint(self, model: str, seed: int | None = None) -> Path:
+        return rundir.find_checkpoint(self.run_dir(model, "one_step", seed), "best")
 
+    def evaluate(self, run: Path, log: Path | None = None) -> None:
         result = rundir.eval_metrics(run, "test")
         ckpt = rundir.find_checkpoint(run, "best")
         if result.is_file() and result.stat().st_mtime > ckpt.stat().st_mtime:
             print(f"evaluated already: {result}")
             return
-        _run([self.python, "-m", "dpocc.evaluate", str(run)])
+        _run([self.python, "-m", "dpocc.evaluate", str(run)], log)
+
+    def chain(self, model: str, seed: int | None = None) -> Path:
+        """Both stages of one network with one seed, then the evaluation of the second;
+        returns the second stage's run directory."""
+        for stage in STAGES:
+            if self._failed.is_set():
+                raise _Skipped(model)
+            run = self.train(model, stage, seed)
+        self.evaluate(run, self._log(model, "evaluate", seed))
+        return run
 
     def report(self, runs: list[Path], baselines: list[Path] | None = None) -> Path:
         out = self.out / "report"
@@ -182,13 +249,11 @@ class Pipeline:
         t0 = time.perf_counter()
         self.generate()
         baselines = self.baselines()
-        final_runs = []
-        for model in self.cfg.models:
-            for stage in STAGES:
-                run = self.train(model, stage)
-            final_runs.append(run)
-        for run in final_runs:
-            self.evaluate(run)
+        tasks = [(str(m), seed) for m in self.cfg.models for seed in self.seeds(str(m))]
+        if self.jobs == 1:
+            final_runs = [self.chain(model, seed) for model, seed in tasks]
+        else:
+            final_runs = self._parallel(tasks)
         report = self.report(final_runs, baselines)
         minutes = (time.perf_counter() - t0) / 60
         print(f"\npipeline {self.cfg.get('name', '')} finished in {minutes:.1f} min")
@@ -199,6 +264,31 @@ class Pipeline:
             "baselines": [str(b) for b in baselines],
             "minutes": minutes,
         }
+
+    def _parallel(self, tasks: list[tuple[str, int | None]]) -> list[Path]:
+        """Runs the chains ``jobs`` at a time, in the preset's order. After a failure no new
+        step starts; the running ones finish, then the first error is raised."""
+        with ThreadPoolExecutor(max_workers=self.jobs) as pool:
+            futures = [pool.submit(self._guarded, *task) for task in tasks]
+            wait(futures)
+        errors = [f.exception() for f in futures if f.exception() is not None]
+        real = [e for e in errors if not isinstance(e, _Skipped)]
+        if real:
+            raise real[0]
+        return [f.result() for f in futures]
+
+    def _guarded(self, model: str, seed: int | None) -> Path:
+        if self._failed.is_set():
+            raise _Skipped(model)
+        try:
+            return self.chain(model, seed)
+        except BaseException:
+            self._failed.set()
+            raise
+
+
+class _Skipped(Exception):
+    """A chain not started because another one failed."""
 
 
 def main(argv: list[str] | None = None) -> None:

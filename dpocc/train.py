@@ -37,7 +37,7 @@ import torch
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint, Timer
 from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -409,6 +409,22 @@ def _checkpoints(trainer: L.Trainer, run_dir: Path) -> tuple[str | None, str | N
     return best, last
 
 
+def _stopped_by(trainer: L.Trainer) -> str:
+    """Why the fit ended: ``early_stopping`` (its patience ran out), ``max_epochs``,
+    ``max_steps``, ``max_time`` or ``other`` (a callback, a signal)."""
+    for cb in trainer.callbacks:
+        if isinstance(cb, EarlyStopping) and cb.stopped_epoch > 0:
+            return "early_stopping"
+    if trainer.max_epochs not in (None, -1) and trainer.current_epoch >= trainer.max_epochs:
+        return "max_epochs"
+    if trainer.max_steps not in (None, -1) and trainer.global_step >= trainer.max_steps:
+        return "max_steps"
+    timer = next((cb for cb in trainer.callbacks if isinstance(cb, Timer)), None)
+    if timer is not None and timer.time_remaining() is not None and timer.time_remaining() <= 0:
+        return "max_time"
+    return "other"
+
+
 def _hydra_dir_besides(run_dir: Path) -> StartGuard | None:
     """A guard of Hydra's output directory when it is neither ``run_dir`` nor around it or in it
     (``run_dir=`` given on the command line): it stays empty and is removed at the end."""
@@ -533,6 +549,7 @@ def train(
         "alpha": cfg.loss.alpha,
         "epochs": int(trainer.current_epoch),
         "global_step": int(trainer.global_step),
+        "stopped_by": _stopped_by(trainer),
         "best_checkpoint": best,
         "last_checkpoint": last,
         **module.results,

@@ -74,7 +74,7 @@ def test_pipeline_help_lists_its_presets(capsys):
     with pytest.raises(SystemExit):
         pipeline_main(["--help"])
     out = capsys.readouterr().out
-    assert "demo, paper" in out
+    assert "converged, cpu_study, demo, paper" in " ".join(out.split())
     assert "Configuration groups" not in out
 
 

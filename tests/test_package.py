@@ -107,7 +107,7 @@ def test_dpocc_comes_from_the_installed_wheel(venv, tmp_path):
         (["dpocc-train", "--help"], "model: double_prong, mim, prednet, predrnnpp, simvp, tau"),
         (["dpocc-generate", "--help"], "grid: cpu, demo, paper, small, tiny"),
         (["python", "-m", "dpocc.generate", "--cfg", "job"], "grid.height: 128"),
-        (["dpocc-pipeline", "demo", "--help"], "cpu_study, demo, paper"),
+        (["dpocc-pipeline", "demo", "--help"], "converged, cpu_study, demo, paper"),
     ],
     ids=["train-cfg", "train-help", "generate-help", "generate-cfg", "pipeline-help"],
 )
