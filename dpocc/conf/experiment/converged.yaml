@@ -16,7 +16,7 @@ stage:
   # Caps that early stopping should never reach (stage 1 of the double prong and PredNet stopped
   # after 23 and 19 epochs on the same scale: experiments/learning_curves/); metrics.json
   # records which one ended a run (stopped_by).
-  max_epochs: 60
+  max_epochs: 40
 data:
   batch_size: 4
   eval_batch_size: 8
@@ -29,7 +29,7 @@ threads: 1
 trainer:
   log_every_n_steps: 8
   num_sanity_val_steps: 0
-  max_time: "00:00:30:00"  # a cap per stage against a stalled machine
+  max_time: "00:00:25:00"  # a cap per stage against a stalled machine
 callbacks:
   progress: null     # no live bar: the logs stay readable
   early_stopping:

@@ -8,14 +8,15 @@ out: outputs/converged
 data_root: null
 generate:
   - grid=demo                      # 32 x 32 cells of 0.75 m (24 m square), as the demo
-  - source.num_segments=25
+  - source.num_segments=40
   - source.frames_per_segment=100  # 10 s segments: 5 non-overlapping test windows each
   - source.lidar.columns=1024
   - workers=2
-  # 3 training segments (243 windows: about the learning curves' 181, so that the steps to
-  # convergence are about known), 2 validation segments, 20 test segments = 100 test windows.
-  - "dataset.split.fractions={train:0.12,val:0.08,test:0.8}"
-  - dataset.val.stride=2           # about 80 validation windows, every one each epoch
+  # 16 training segments (about 380 windows: training windows lie in runs of frames with moving
+  # objects; a first try with 3 segments had 71 windows, and stage 2 began to overfit them after
+  # 32 steps), 3 validation segments, 21 test segments = 105 test windows.
+  - "dataset.split.fractions={train:0.4,val:0.075,test:0.525}"
+  - dataset.val.stride=3           # about 80 validation windows, every one each epoch
 extra_generate: []
 train:
   - experiment=converged
