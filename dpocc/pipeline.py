@@ -14,6 +14,14 @@ already done, so an interrupted pipeline resumes where it stopped:
   checkpoint, optimizer, epoch, step and position in the epoch restored);
 - an evaluation newer than its checkpoint is kept.
 
+``seeds: {model: [0, 1, 2]}`` trains a model once per seed, into
+``<out>/runs/<model>/seed<k>/<stage>`` (the others into ``<out>/runs/<model>/<stage>``); the report
+averages each window over the seeds of one configuration (:mod:`dpocc.paired`). ``jobs: N`` runs
+N chains (both stages and the evaluation of one model and seed) side by side, each step's output
+in ``<out>/logs/<model>[-seed<k>]-<step>.log``; after a failure no new step starts, the running
+ones finish, and the pipeline stops with the first error. Every training step's wall-clock
+seconds are added up in ``<out>/timings.json``.
+
 Each step runs as its own process (the same commands a user would type, printed before running).
 A step that fails stops the pipeline: the step prints its error, the pipeline one line naming the
 step (exit status 1; ``HYDRA_FULL_ERROR=1`` shows the tracebacks).
@@ -84,6 +92,7 @@ class Pipeline:
             if key not in cfg:
                 raise ConfigError(f"{path}: the preset lacks the field {key!r}")
         self.cfg = cfg
+        self.path = path
         self.out = Path(str(cfg.out))
         self.data_root = Path(str(cfg.get("data_root") or self.out / "data"))
         self.python = sys.executable
@@ -102,7 +111,7 @@ class Pipeline:
         if seeds is None:
             return [None]
         if not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
-            raise ConfigError(f"pipeline preset: seeds.{model}={list(seeds)} is not a list of ints")
+            raise ConfigError(f"{self.path}: seeds.{model}={list(seeds)} is not a list of ints")
         return list(seeds)
 
     def run_dir(self, model: str, stage: str, seed: int | None = None) -> Path:
@@ -198,6 +207,7 @@ class Pipeline:
         adds its second part)."""
         with self._lock:
             path = self.out / "timings.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
             times = json.loads(path.read_text()) if path.is_file() else {}
             key = str(run.relative_to(self.out))
             times[key] = round(times.get(key, 0.0) + seconds, 1)

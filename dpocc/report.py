@@ -56,6 +56,7 @@ from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.cost import COST_CSV_HEAD, COST_HEAD, cost_cells, cost_csv, cost_note, machine_marks
 from dpocc.cost import format_parameters as _params
 from dpocc.errors import ConfigError, one_line_errors
+from dpocc.horizons import horizon_table
 from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
 from dpocc.occupancy_scores import HIGHER_IS_BETTER
 from dpocc.viz import BASELINE_STYLE, DISPLAY_NAMES, eogm_to_rgb, figure3, text_inches
@@ -174,6 +175,9 @@ def _pm(metric: dict[str, Any], scale: float, digits: int = 2) -> str:
 
 
 # The sampling standard errors (over the test windows) in table1.csv: metric, scale.
+# The baselines of table_horizons.md (dpocc.horizons): the one that copies the last frame and the
+# one that moves objects; a network must beat both before it can be said to predict motion.
+HORIZON_BASELINES = ("persistence", "constant_velocity")
 WINDOW_SE_COLUMNS = (("mse", 1e2), ("dynamic_mse", 1e3), ("is", 1.0))
 
 
@@ -669,12 +673,20 @@ def build_report(
     networks = [r for r in results if not r["baseline"]]
     md = table1(results, out)
     md2 = table2(results, out)
+    md3 = horizon_table(
+        [{**r, "group": r.get("group", r["label"])} for r in results], HORIZON_BASELINES
+    )
+    if md3:
+        (out / "table_horizons.md").write_text(md3)
+        print(md3)
     fig4 = figure4(results, out / "figure4.png")
     reliability = reliability_figure(results, out / "reliability.png")
     writer = SummaryWriter(str(out / "tb"))
     writer.add_text("table1", md)
     writer.add_figure("figure4", fig4)
     writer.add_text("table2", md2)
+    if md3:
+        writer.add_text("table_horizons", md3)
     if reliability is not None:
         writer.add_figure("reliability", reliability)
         plt.close(reliability)
@@ -696,6 +708,7 @@ def build_report(
     written = {
         "table": str(out / "table1.md"),
         "table2": str(out / "table2.md"),
+        **({"table_horizons": str(out / "table_horizons.md")} if md3 else {}),
         "figure4": str(out / "figure4.png"),
         "figure3": [],
     }

@@ -1,17 +1,14 @@
-"""Interrupting, resuming and protecting a training run directory (used by :mod:`dpocc.train`).
+"""Interrupting and resuming a training run (used by :mod:`dpocc.train`); the directory itself,
+its lock, its start guard and its checkpoints belong to :class:`dpocc.rundir.RunDirectory`.
 
-A run directory is written by the run that trains in it and by nothing else:
-
-- a start that fails before the first training step leaves the directory as it was
-  (:class:`StartGuard` removes whatever it created, files that existed are never written before
-  that step), and ``config.yaml`` is written when the first step has finished;
 - SIGINT (Ctrl-C) or SIGTERM stops training at the next step boundary and writes
-  ``checkpoints/interrupted.ckpt`` (:class:`StopOnSignal`), every checkpoint file is replaced
-  atomically (:class:`AtomicCheckpointIO`), so a kill -9 leaves the previous one intact;
+  ``checkpoints/interrupted.ckpt`` (:class:`StopOnSignal`); every checkpoint file is replaced
+  atomically and carries a checksum of its tensors (:class:`dpocc.checkpoints.AtomicCheckpointIO`),
+  so a kill -9 leaves the previous one intact;
+- ``config.yaml`` is written when the first step has finished (:class:`RunStarted`);
 - ``resume=<run dir>`` takes every setting from the run's ``config.yaml`` and refuses an override
-  that contradicts it (:func:`resume_config`), and resumes from the newest checkpoint
-  (:func:`resume_checkpoint`); the loggers hide or drop what the stopped run logged after that
-  checkpoint, so no step appears twice.
+  that contradicts it (:func:`resume_config`); the loggers hide or drop what the stopped run
+  logged after the checkpoint it resumes from, so no step appears twice.
 """
 
 from __future__ import annotations
@@ -26,8 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-import torch
-from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
 from lightning.pytorch.loggers.csv_logs import ExperimentWriter
@@ -35,22 +30,17 @@ from lightning.pytorch.loggers.logger import rank_zero_experiment
 from omegaconf import DictConfig, OmegaConf
 
 from dpocc import rundir
-from dpocc.checkpoints import read_checkpoint
 from dpocc.errors import ConfigError
+from dpocc.rundir import run_dir_of
 
 __all__ = [
     "CHANGEABLE_ON_RESUME",
-    "AtomicCheckpointIO",
     "FollowMovedRun",
     "ResumableCSVLogger",
     "RunStarted",
-    "StartGuard",
     "StopOnSignal",
     "TrainingInterrupted",
-    "checkpoint_step",
-    "resume_checkpoint",
     "resume_config",
-    "run_dir_of",
 ]
 
 # What a run writes into its directory; a directory holding any of them holds a run.
@@ -177,14 +167,6 @@ class RunStarted(L.Callback):
         self()
 
 
-def _moved(value: Any, old: str, new: str) -> Any:
-    if isinstance(value, str) and (value == old or value.startswith(old + os.sep)):
-        return new + value[len(old) :]
-    if isinstance(value, dict):
-        return {_moved(k, old, new): _moved(v, old, new) for k, v in value.items()}
-    return value
-
-
 class FollowMovedRun(L.Callback):
     """Checkpoint callbacks keep absolute paths in their saved state, and Lightning drops their
     best-score tracking (keeping the old best path) when the checkpoint directory differs: when
@@ -198,27 +180,7 @@ class FollowMovedRun(L.Callback):
                 continue
             old = states[cb.state_key].get("dirpath")
             if old and cb.dirpath and old != cb.dirpath:
-                states[cb.state_key] = _moved(states[cb.state_key], old, cb.dirpath)
-
-
-class AtomicCheckpointIO(TorchCheckpointIO):
-    """Checkpoints written to a temporary file beside the target, then renamed over it: a
-    process killed while saving leaves the previous checkpoint whole."""
-
-    def save_checkpoint(
-        self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None
-    ) -> None:
-        if "://" in str(path) or storage_options is not None:
-            return super().save_checkpoint(checkpoint, path, storage_options)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as fh:
-            torch.save(checkpoint, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        return None
+                states[cb.state_key] = rundir.relocate(states[cb.state_key], old, cb.dirpath)
 
 
 class _AppendingWriter(ExperimentWriter):
@@ -267,47 +229,6 @@ class ResumableCSVLogger(CSVLogger):
             self._fs.makedirs(self.root_dir, exist_ok=True)
             self._experiment = _AppendingWriter(self.log_dir, self._purge_step)
         return self._experiment
-
-
-# ----------------------------------------------------------------------------- run directories
-def run_dir_of(resume: str | Path) -> Path:
-    """The run directory of ``resume``: the directory itself, or for a checkpoint file
-    ``<run>/checkpoints/<name>.ckpt``, ``<run>``."""
-    path = Path(resume).expanduser().absolute()
-    if path.suffix == ".ckpt":
-        return path.parent.parent
-    return path
-
-
-def checkpoint_step(path: Path) -> int:
-    """The global step a Lightning checkpoint was written at."""
-    ckpt = read_checkpoint(path, mmap=True)
-    return int(ckpt["global_step"])
-
-
-def resume_checkpoint(resume: str | Path) -> Path:
-    """The checkpoint to resume from: the file ``resume`` names, or in a run directory the newest
-    (highest global step) of ``checkpoints/interrupted.ckpt`` and ``checkpoints/last*.ckpt``.
-
-    Raises:
-        ConfigError: no such file, or no checkpoint in the run.
-    """
-    path = Path(resume).expanduser().absolute()
-    if path.suffix == ".ckpt":
-        if not path.is_file():
-            raise ConfigError(f"resume={resume}: no such checkpoint file")
-        if path.parent.name != rundir.CHECKPOINTS:
-            raise ConfigError(
-                f"resume={resume}: a checkpoint to resume must be in a run's checkpoints/ folder"
-            )
-        return path
-    ckpt_dir = path / rundir.CHECKPOINTS
-    found = [p for p in ckpt_dir.glob("*.ckpt") if p.name.startswith(("last", "interrupted"))]
-    if not found:
-        raise ConfigError(
-            f"resume={resume}: no checkpoint to resume ({ckpt_dir}/last.ckpt or interrupted.ckpt)"
-        )
-    return max(found, key=lambda p: (checkpoint_step(p), p.stat().st_mtime_ns))
 
 
 def _leaves(cfg: DictConfig | dict, prefix: str = "") -> dict[str, Any]:
@@ -414,52 +335,3 @@ def resume_config(
     saved.run_dir = str(run)
     saved.resume = str(Path(resume).expanduser().absolute())
     return saved
-
-
-def _tree(root: Path) -> set[Path]:
-    return set(root.rglob("*")) if root.is_dir() else set()
-
-
-class StartGuard:
-    """Remember what a run directory holds before a start; :meth:`discard` removes everything
-    the start added: files, then the folders left empty, then the run directory and its parents
-    if the start made them.
-
-    Args:
-        run_dir: the run directory.
-        made_after_ns: under Hydra, which makes the run directory and its parents before the task
-            runs, the time this process started: an empty run directory made after it, and its
-            parents made after it, count as made by this start (so would an empty folder the
-            user made in that second). None: only folders missing now count.
-    """
-
-    def __init__(self, run_dir: Path, made_after_ns: int | None = None) -> None:
-        self.run_dir = run_dir
-        chain = (run_dir, *run_dir.parents)
-        self.made = [p for p in chain if not p.exists()]
-        if made_after_ns is not None and run_dir.is_dir() and not any(run_dir.iterdir()):
-            for folder in chain:
-                if not folder.exists():
-                    continue
-                if folder.stat().st_ctime_ns < made_after_ns:
-                    break
-                self.made.append(folder)
-        self.before = _tree(run_dir)
-
-    def discard(self) -> None:
-        added = _tree(self.run_dir) - self.before
-        for path in sorted(added, key=lambda p: len(p.parts), reverse=True):
-            try:
-                if path.is_dir() and not path.is_symlink():
-                    path.rmdir()
-                else:
-                    path.unlink()
-            except OSError:
-                pass  # not empty: it holds something this start did not add
-        for folder in sorted(self.made, key=lambda p: len(p.parts), reverse=True):
-            try:
-                folder.rmdir()
-            except FileNotFoundError:
-                continue
-            except OSError:
-                break  # not empty: it holds something else

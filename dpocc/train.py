@@ -22,9 +22,11 @@ step that leaves non-finite weights stops the run, and no checkpoint of such wei
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-import os
+import re
+import shlex
 import signal
 import sys
 import time
@@ -43,7 +45,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dpocc import rundir
-from dpocc.checkpoints import read_checkpoint
+from dpocc.checkpoints import AtomicCheckpointIO, read_checkpoint
 from dpocc.cluster import ddp_refusal, launcher_config
 from dpocc.conf import CONF_MODULE, CONF_PATH
 from dpocc.data import OccupancyDataModule
@@ -55,18 +57,14 @@ from dpocc.metrics import METRIC_NAMES
 from dpocc.precision import resolve_precision
 from dpocc.quiet import quiet_lightning
 from dpocc.resume import (
-    AtomicCheckpointIO,
     FollowMovedRun,
     ResumableCSVLogger,
     RunStarted,
-    StartGuard,
     StopOnSignal,
     TrainingInterrupted,
-    checkpoint_step,
-    resume_checkpoint,
     resume_config,
-    run_dir_of,
 )
+from dpocc.rundir import RunDirectory, RunLocked, StartGuard, checkpoint_step, run_dir_of
 from dpocc.shards import ShardError, empty_splits, load_manifest
 from dpocc.threads import ThreadTunerCallback, configure_threads
 
@@ -90,8 +88,55 @@ def _hydra_run_dir(resume: str | None, default: str) -> str:
     return str(run_dir_of(resume)) if resume else default
 
 
+# Overrides that never name a multirun job's directory: paths, and what every job shares.
+_UNNAMED = ("init_from", "ckpt_path", "resume", "data.root", "run_dir", "hydra.run.dir")
+_UNNAMED += ("experiment", "objective", "stages")
+_SWEEP_FUNCTION = re.compile(r"^\s*(range|choice|glob|interval|tag)\(")
+_BRACKETED = re.compile(r"\[[^\[\]]*\]|\{[^{}]*\}|'[^']*'|\"[^\"]*\"")
+_JOB_NAME_MAX = 100  # characters: far below a file name's 255, readable in TensorBoard
+
+
+def _swept(value: str) -> bool:
+    """Whether a command-line override value gives several values (``a,b`` or a sweep function;
+    the commas inside lists, dicts and quotes do not count)."""
+    if _SWEEP_FUNCTION.match(value):
+        return True
+    flat = value
+    while True:
+        shorter = _BRACKETED.sub("", flat)
+        if shorter == flat:
+            return "," in flat
+        flat = shorter
+
+
+def _job_name(num: Any, overrides: Any) -> str:
+    """A multirun job's directory name: its number, then the overrides the sweep varies (those
+    given with several values on the command line; all of the job's when none is known, e.g.
+    under Optuna), without paths and the keys of ``_UNNAMED``. A name longer than
+    ``_JOB_NAME_MAX`` is cut and ends in a hash of the whole, so names stay unique and short."""
+    swept = set()
+    for arg in sys.argv[1:]:
+        key, eq, value = arg.lstrip("~+").partition("=")
+        if eq and _swept(value):
+            swept.add(key)
+    kept = []
+    for item in overrides or []:
+        key, _, value = str(item).lstrip("~+").partition("=")
+        if key in _UNNAMED or "/" in value:
+            continue
+        if swept and key not in swept:
+            continue
+        kept.append(str(item))
+    name = ",".join(kept)
+    if len(name) > _JOB_NAME_MAX:
+        digest = hashlib.sha1(name.encode()).hexdigest()[:8]
+        name = f"{name[: _JOB_NAME_MAX - 9]}-{digest}"
+    return f"{num}_{name}" if name else str(num)
+
+
 if not OmegaConf.has_resolver("dpocc.run_dir"):
     OmegaConf.register_new_resolver("dpocc.run_dir", _hydra_run_dir)
+    OmegaConf.register_new_resolver("dpocc.job_name", _job_name)
 
 
 def _is_multirun() -> bool:
@@ -353,34 +398,9 @@ def _defaults() -> DictConfig:
         return hydra.compose("train", overrides=[])
 
 
-def _portable(value: Any, run_dir: str) -> Any:
-    """``value`` with paths inside ``run_dir`` written as ``${run_dir}/...``."""
-    if isinstance(value, dict):
-        return {k: _portable(v, run_dir) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_portable(v, run_dir) for v in value]
-    if isinstance(value, str) and (value == run_dir or value.startswith(run_dir + os.sep)):
-        return "${run_dir}" + value[len(run_dir) :]
-    return value
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 @rank_zero_only
-def _write_config(cfg: DictConfig, run_dir: Path, overrides: list[str] | None) -> None:
-    """``config.yaml``: the resolved config; paths inside the run as ``${run_dir}/...``, so the
-    directory can move. ``overrides.yaml``: the overrides the run was started with (reports name
-    runs by them), written by a fresh run only (``overrides`` None: a resume keeps the file)."""
-    saved = OmegaConf.to_container(cfg, resolve=True)
-    saved = {k: _portable(v, str(run_dir)) for k, v in saved.items() if k != "run_dir"}
-    saved = {"run_dir": str(run_dir), **saved, "resume": None}
-    if overrides is not None:
-        _write_atomic(run_dir / rundir.OVERRIDES, OmegaConf.to_yaml(OmegaConf.create(overrides)))
-    _write_atomic(run_dir / rundir.CONFIG, OmegaConf.to_yaml(OmegaConf.create(saved)))
+def _write_config(run: RunDirectory, cfg: DictConfig, overrides: list[str] | None) -> None:
+    run.write_config(cfg, overrides)
 
 
 def _finite(value: Any) -> Any:
@@ -436,15 +456,6 @@ def _hydra_dir_besides(run_dir: Path) -> StartGuard | None:
     return StartGuard(out, _IMPORTED_NS)
 
 
-def _refuse_existing_run(run_dir: Path) -> None:
-    found = [name for name in rundir.RUN_FILES if (run_dir / name).exists()]
-    if found:
-        raise ConfigError(
-            f"run_dir={run_dir} already holds a run ({', '.join(found)}): resume it with "
-            f"resume={run_dir}, or choose another directory"
-        )
-
-
 def train(
     cfg: DictConfig,
     *,
@@ -466,15 +477,37 @@ def train(
     """
     resuming = bool(cfg.get("resume"))
     quiet_lightning(resuming)
-    run_dir = run_dir_of(cfg.resume) if resuming else Path(str(cfg.run_dir)).absolute()
-    guard = StartGuard(run_dir, _IMPORTED_NS if HydraConfig.initialized() else None)
+    run = RunDirectory(run_dir_of(cfg.resume) if resuming else str(cfg.run_dir))
+    guard = StartGuard(run.path, _IMPORTED_NS if HydraConfig.initialized() else None)
+    try:
+        run.lock()  # before anything looks at the directory: one writer
+    except RunLocked:
+        guard.discard()
+        raise
+    try:
+        return _train(cfg, run, guard, defaults, overrides, in_job)
+    finally:
+        run.unlock()
+
+
+def _train(
+    cfg: DictConfig,
+    run: RunDirectory,
+    guard: StartGuard,
+    defaults: DictConfig | None,
+    overrides: list[str] | None,
+    in_job: bool,
+) -> dict[str, Any]:
+    """:func:`train` in a run directory whose lock this process holds."""
+    resuming = bool(cfg.get("resume"))
+    run_dir = run.path
     stray = _hydra_dir_besides(run_dir)  # Hydra's output directory when run_dir= points elsewhere
     typed = None  # the overrides a fresh run records (a resume keeps the first run's)
     if not resuming:
         typed = list(overrides) if overrides is not None else []
         if overrides is None and HydraConfig.initialized():
             typed = list(HydraConfig.get().overrides.task)
-    started = RunStarted(lambda: _write_config(cfg, run_dir, typed))
+    started = RunStarted(lambda: _write_config(run, cfg, typed))
     try:
         if cfg.get("ckpt_path") is not None:
             raise ConfigError(
@@ -496,12 +529,12 @@ def train(
                 overrides = list(HydraConfig.get().overrides.task)
             defaults = defaults if defaults is not None else _defaults()
             cfg = resume_config(cfg, defaults, overrides or [])
-            resume_from = resume_checkpoint(cfg.resume)
-            _refuse_finished(run_dir, cfg)
+            resume_from = run.resume_checkpoint(cfg.resume)
+            run.refuse_finished(cfg.trainer.max_epochs, cfg.resume)
         else:
             with open_dict(cfg):
                 cfg.run_dir = str(run_dir)
-            _refuse_existing_run(run_dir)
+            run.prepare_fresh_start()
         L.seed_everything(int(cfg.seed), workers=True, verbose=False)  # stderr: errors alone
         datamodule, module, trainer = build(
             cfg, resume_from=resume_from, callbacks=[started], overrides=typed
@@ -567,7 +600,7 @@ def train(
             write_windows(
                 windows_path(run_dir), windows.segments, windows.starts, module.test_metrics, meta
             )
-        _write_atomic(run_dir / rundir.METRICS, json.dumps(summary, indent=2, allow_nan=False))
+        run.write_summary(summary)
         (run_dir / rundir.CHECKPOINTS / rundir.INTERRUPTED).unlink(missing_ok=True)  # superseded
     return summary
 
@@ -583,6 +616,52 @@ def _override_key(override: str) -> str:
 def _quoted(value: str) -> str:
     """``value`` as one quoted Hydra override value (a job directory holds ``=`` and ``,``)."""
     return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def shell_word(text: str) -> str:
+    """``text`` as one word of a POSIX shell command line: as it is where it holds only safe
+    characters, else quoted (double quotes where that keeps it readable)."""
+    if re.fullmatch(r"[\w./:@%+=,-]+", text) and "'" not in text:
+        return text
+    if not re.search(r'["$`\\!]', text):
+        return f'"{text}"'
+    return shlex.quote(text)
+
+
+def override_word(key: str, value: str) -> str:
+    """``key=value`` as one shell word that Hydra parses back to ``value``: a multirun job's
+    directory holds ``=`` and ``,``, which Hydra reads only inside a quoted value."""
+    if re.fullmatch(r"[\w./+-]+", value):
+        return f"{key}={value}"
+    return shell_word(f"{key}={_quoted(value)}")
+
+
+def resume_command(run: Path) -> str:
+    """The command that resumes ``run``, ready to paste."""
+    return f"python -m dpocc.train {override_word('resume', str(run))}"
+
+
+def _resume_in_job(run: Path) -> dict[str, Any]:
+    """Resume ``run`` inside a Hydra job (a multirun's, or one stage of :func:`train_stages`)."""
+    from hydra import compose
+
+    resumed = [f"resume={_quoted(str(run))}"]
+    return train(compose("train", resumed), overrides=resumed, in_job=True)
+
+
+def _continue_job(cfg: DictConfig) -> dict[str, Any]:
+    """One job of a multirun, run again into its directory (the same command and
+    ``hydra.sweep.dir``): a finished job is kept (its ``metrics.json`` read back), an interrupted
+    one resumes from its checkpoint, one not begun (or dead before its first checkpoint)
+    starts."""
+    run = RunDirectory(str(cfg.run_dir))
+    if run.finished():
+        print(f"{run.path}: finished already (metrics.json): kept", flush=True)
+        return json.loads((run.path / rundir.METRICS).read_text())
+    if (run.path / rundir.CONFIG).is_file() and run.checkpoint_files():
+        print(f"{run.path}: resuming the interrupted job", flush=True)
+        return _resume_in_job(run.path)
+    return train(cfg)
 
 
 def train_stages(cfg: DictConfig, overrides: list[str] | None = None) -> dict[str, Any]:
@@ -621,28 +700,15 @@ def train_stages(cfg: DictConfig, overrides: list[str] | None = None) -> dict[st
         if (run / rundir.METRICS).is_file():
             print(f"{run}: stage {name} finished already (metrics.json)", flush=True)
             summary = json.loads((run / rundir.METRICS).read_text())
-        elif (run / rundir.CONFIG).is_file():
+        elif (run / rundir.CONFIG).is_file() and RunDirectory(run).checkpoint_files():
             print(f"{run}: resuming stage {name}", flush=True)
-            resumed = [f"resume={_quoted(str(run))}"]
-            summary = train(compose("train", resumed), overrides=resumed, in_job=True)
+            summary = _resume_in_job(run)
         else:
             summary = train(compose("train", stage_overrides), overrides=stage_overrides)
         if not summary.get("best_checkpoint"):
             raise ConfigError(f"{run}: stage {name} saved no best checkpoint to continue from")
         init_from = str(run / summary["best_checkpoint"])
     return summary
-
-
-def _refuse_finished(run_dir: Path, cfg: DictConfig) -> None:
-    metrics = run_dir / rundir.METRICS
-    if not metrics.is_file():
-        return
-    epochs = json.loads(metrics.read_text()).get("epochs", 0)
-    if epochs >= int(cfg.trainer.max_epochs):
-        raise ConfigError(
-            f"resume={cfg.resume}: the run has finished its {epochs} epochs (metrics.json); to "
-            f"train it further, resume with stage.max_epochs=<more than {epochs}>"
-        )
 
 
 DEFAULT_OBJECTIVE = "val/mse"
@@ -672,13 +738,29 @@ def main(cfg: DictConfig) -> float | None:
         job = f"job {HydraConfig.get().job.num} ({HydraConfig.get().job.override_dirname})"
     with one_line_errors("dpocc.train", job):
         try:
-            summary = train_stages(cfg) if cfg.get("stages") else train(cfg)
+            if cfg.get("stages"):
+                summary = train_stages(cfg)
+            elif _is_multirun() and not cfg.get("resume"):
+                summary = _continue_job(cfg)
+            else:
+                summary = train(cfg)
         except TrainingInterrupted as stop:
-            run = cfg.get("resume") or cfg.run_dir
             saved = f"{stop.checkpoint} written; " if stop.checkpoint else ""
+            if _is_multirun():
+                sweep = override_word("hydra.sweep.dir", str(HydraConfig.get().sweep.dir))
+                hint = (
+                    "continue the sweep with the same command and "
+                    f"{sweep} (finished jobs are kept, this one resumes)"
+                )
+            elif cfg.get("stages"):
+                hint = "continue with the same command (finished stages are kept)"
+            else:
+                hint = (
+                    f"resume with: {resume_command(run_dir_of(cfg.get('resume') or cfg.run_dir))}"
+                )
             print(
                 f"{signal.Signals(stop.signum).name}: training stopped after step {stop.step}; "
-                f"{saved}resume with: python -m dpocc.train resume={run_dir_of(run)}",
+                f"{saved}{hint}",
                 file=sys.stderr,
             )
             sys.exit(128 + stop.signum)

@@ -17,12 +17,18 @@ class SignalAt(L.Callback):
     read this callback back from the run's config.yaml) sends nothing.
     """
 
-    def __init__(self, step: int, signal: str, once: str) -> None:
+    def __init__(self, step: int, signal: str, once: str, job: int | None = None) -> None:
         self.step = step
         self.signal = signal
         self.once = Path(once)
+        self.job = job  # in a multirun, only in the job of this number
 
     def on_before_backward(self, trainer: L.Trainer, pl_module: L.LightningModule, loss) -> None:
+        if self.job is not None:
+            from hydra.core.hydra_config import HydraConfig
+
+            if HydraConfig.get().job.num != self.job:
+                return
         if trainer.global_step == self.step and not self.once.exists():
             self.once.touch()
             os.kill(os.getpid(), getattr(signal, self.signal))

@@ -15,7 +15,7 @@ from dpocc.checkpoints import CheckpointError, read_checkpoint
 from dpocc.evaluate import evaluate_run
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.report import _load_module
-from dpocc.resume import resume_checkpoint
+from dpocc.rundir import RunDirectory
 from dpocc.train import load_init_weights
 
 
@@ -72,7 +72,7 @@ def test_init_from_evaluate_resume_and_report_refuse_it(tmp_path):
     calls = {
         "init_from": lambda: load_init_weights(module, run / "checkpoints" / "last.ckpt"),
         "evaluate": lambda: evaluate_run(run),
-        "resume": lambda: resume_checkpoint(run),
+        "resume": lambda: RunDirectory(run).resume_checkpoint(run),
         "report": lambda: _load_module(str(run), 5),
     }
     for name, call in calls.items():

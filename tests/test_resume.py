@@ -467,7 +467,7 @@ def test_pipeline_resumes_a_started_run_from_its_own_config(tmp_path, monkeypatc
         preset,
     )
     commands = []
-    monkeypatch.setattr(pipeline, "_run", lambda cmd: commands.append(cmd))
+    monkeypatch.setattr(pipeline, "_run", lambda cmd, log=None: commands.append(cmd) or 0.0)
     pipe = Pipeline(str(preset))
     run = pipe.run_dir("prednet", "one_step")
     pipe.train("prednet", "one_step")

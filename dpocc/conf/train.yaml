@@ -74,7 +74,8 @@ hydra:
   output_subdir: null   # no .hydra/: config.yaml is the run's record
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+    # <job number>_<the overrides the sweep varies>, short and without paths (dpocc.train._job_name)
+    subdir: ${dpocc.job_name:${hydra.job.num},${hydra.overrides.task}}
   job:
     config:
       override_dirname:
