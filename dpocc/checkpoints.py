@@ -19,6 +19,7 @@ The digest of 23 MB of tensors (a paper-size double prong with Adam's moments) t
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import pickle
@@ -29,12 +30,14 @@ from typing import Any
 import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 
+from dpocc.commands import resume_command
 from dpocc.errors import DpoccError
 
 __all__ = [
     "CHECKSUM_KEY",
     "AtomicCheckpointIO",
     "CheckpointError",
+    "CheckpointWriteError",
     "load_forecaster",
     "read_checkpoint",
     "tensor_digest",
@@ -46,6 +49,21 @@ CHECKSUM_KEY = "dpocc_checksum"
 
 class CheckpointError(DpoccError):
     """A checkpoint file that was refused or could not be read (one line, naming the file)."""
+
+
+class CheckpointWriteError(DpoccError):
+    """A checkpoint that could not be written (full disk, read-only directory): one line naming
+    the file, saying what survived and how to go on."""
+
+
+# Write failures that the user can fix (and then resume), by errno name.
+_WRITE_FAULTS = {
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "the disk quota is exhausted",
+    errno.EROFS: "the file system is read-only",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "permission denied",
+}
 
 
 def _refusal(path: Path, err: BaseException) -> CheckpointError:
@@ -105,7 +123,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     tensors (:data:`CHECKSUM_KEY`, checked by :func:`read_checkpoint`), and it is written to a
     temporary file beside the target, flushed to disk, then renamed over it, so a process killed
     while saving leaves the previous checkpoint whole. A failed write (e.g. a full disk) removes
-    the temporary file and raises the OSError."""
+    the temporary file; a full disk, exhausted quota or read-only directory raises
+    :class:`CheckpointWriteError` (one line), anything else the original error."""
 
     def save_checkpoint(
         self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None
@@ -122,8 +141,15 @@ class AtomicCheckpointIO(TorchCheckpointIO):
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, path)
-        except BaseException:
+        except BaseException as err:
             tmp.unlink(missing_ok=True)
+            if isinstance(err, OSError) and err.errno in _WRITE_FAULTS:
+                run = path.parent.parent
+                raise CheckpointWriteError(
+                    f"{path}: {_WRITE_FAULTS[err.errno]}: the checkpoint was not written (no "
+                    f"temporary file left); the checkpoints already in {path.parent} are intact; "
+                    f"make room, then resume with: {resume_command(run)}"
+                ) from err
             raise
         return None
 

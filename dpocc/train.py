@@ -26,7 +26,6 @@ import hashlib
 import json
 import math
 import re
-import shlex
 import signal
 import sys
 import time
@@ -47,6 +46,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from dpocc import rundir
 from dpocc.checkpoints import AtomicCheckpointIO, read_checkpoint
 from dpocc.cluster import ddp_refusal, launcher_config
+from dpocc.commands import hydra_quoted, override_word, resume_command
 from dpocc.conf import CONF_MODULE, CONF_PATH
 from dpocc.data import OccupancyDataModule
 from dpocc.errors import ConfigError, one_line_errors
@@ -613,39 +613,11 @@ def _override_key(override: str) -> str:
     return override.lstrip("~+").split("=", 1)[0].split("@", 1)[0]
 
 
-def _quoted(value: str) -> str:
-    """``value`` as one quoted Hydra override value (a job directory holds ``=`` and ``,``)."""
-    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
-
-
-def shell_word(text: str) -> str:
-    """``text`` as one word of a POSIX shell command line: as it is where it holds only safe
-    characters, else quoted (double quotes where that keeps it readable)."""
-    if re.fullmatch(r"[\w./:@%+=,-]+", text) and "'" not in text:
-        return text
-    if not re.search(r'["$`\\!]', text):
-        return f'"{text}"'
-    return shlex.quote(text)
-
-
-def override_word(key: str, value: str) -> str:
-    """``key=value`` as one shell word that Hydra parses back to ``value``: a multirun job's
-    directory holds ``=`` and ``,``, which Hydra reads only inside a quoted value."""
-    if re.fullmatch(r"[\w./+-]+", value):
-        return f"{key}={value}"
-    return shell_word(f"{key}={_quoted(value)}")
-
-
-def resume_command(run: Path) -> str:
-    """The command that resumes ``run``, ready to paste."""
-    return f"python -m dpocc.train {override_word('resume', str(run))}"
-
-
 def _resume_in_job(run: Path) -> dict[str, Any]:
     """Resume ``run`` inside a Hydra job (a multirun's, or one stage of :func:`train_stages`)."""
     from hydra import compose
 
-    resumed = [f"resume={_quoted(str(run))}"]
+    resumed = [f"resume={hydra_quoted(str(run))}"]
     return train(compose("train", resumed), overrides=resumed, in_job=True)
 
 
@@ -694,9 +666,14 @@ def train_stages(cfg: DictConfig, overrides: list[str] | None = None) -> dict[st
     init_from = cfg.get("init_from")
     for name in stages:
         run = job_dir / name
-        stage_overrides = [*base, f"stage={name}", f"run_dir={_quoted(str(run))}", "stages=null"]
+        stage_overrides = [
+            *base,
+            f"stage={name}",
+            f"run_dir={hydra_quoted(str(run))}",
+            "stages=null",
+        ]
         if init_from:
-            stage_overrides.append(f"init_from={_quoted(str(init_from))}")
+            stage_overrides.append(f"init_from={hydra_quoted(str(init_from))}")
         if (run / rundir.METRICS).is_file():
             print(f"{run}: stage {name} finished already (metrics.json)", flush=True)
             summary = json.loads((run / rundir.METRICS).read_text())

@@ -192,7 +192,7 @@ def test_resume_command_survives_the_shell_and_hydra(tmp_path):
 
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from dpocc.train import resume_command
+    from dpocc.commands import resume_command
 
     parser = OverridesParser.create()
     for run in [
@@ -240,3 +240,41 @@ def test_a_sweep_run_again_keeps_finished_jobs_resumes_the_stopped_one_starts_th
     assert (done.read_bytes(), done.stat().st_mtime_ns) == kept
     steps = [json.loads((j / rundir.METRICS).read_text())["global_step"] for j in jobs]
     assert steps == [steps[0]] * 3  # the resumed job trained its epochs to the end, once
+
+
+def test_a_full_disk_while_saving_a_checkpoint_is_one_line_and_resume_continues(
+    tmp_path, toy_dataset, monkeypatch
+):
+    import errno
+
+    import dpocc.checkpoints as checkpoints
+    from test_train import _cfg
+
+    from dpocc.checkpoints import CheckpointWriteError
+    from dpocc.train import train
+
+    run = tmp_path / "run"
+    real_save, calls = torch.save, []
+
+    def full_on_the_third(obj, f, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            f.write(b"partial")
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_save(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoints.torch, "save", full_on_the_third)
+    cfg = _cfg(run, toy_dataset, "prednet", ["stage.max_epochs=3", "test_after_fit=false"])
+    with pytest.raises(CheckpointWriteError) as err:
+        train(cfg)
+    line = str(err.value)
+    assert "\n" not in line and "no space left on the device" in line
+    assert f"resume with: python -m dpocc.train resume={run}" in line
+    assert not list(run.rglob("*.tmp")) and not (run / rundir.LOCK).exists()
+    survived = sorted(p.name for p in (run / rundir.CHECKPOINTS).glob("*.ckpt"))
+    assert survived and all(read_checkpoint(run / "checkpoints" / n) for n in survived)
+    monkeypatch.setattr(checkpoints.torch, "save", real_save)  # space made
+    from test_train import compose_train
+
+    summary = train(compose_train([f"resume={run}"]))
+    assert summary["epochs"] == 3 and (run / rundir.METRICS).is_file()
