@@ -26,6 +26,11 @@ missing, mismatching or broken segments, and writes the manifest, byte for byte 
 run writes. A manifest is only ever written by a run that holds every segment (an unsplit run or
 the merge), atomically.
 
+A full disk or a read-only ``out_dir`` (in this process or in a worker) ends the run with one
+line on stderr naming the path that failed, how many segments are finished and kept, and that the
+same command resumes once space is freed (or the directory is writable); the failed segment
+leaves no temporary files (:mod:`dpocc.atomic`, :func:`dpocc.shards.write_segment`).
+
 A split left without windows (e.g. no run of frames with moving objects long enough for a
 training window) is reported with a warning and the numbers; ``dpocc.train`` refuses such a
 dataset before any work. A config or data error prints one line on stderr (exit status 1);
@@ -49,6 +54,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from dpocc.atomic import StorageError, storage_advice, storage_errors
 from dpocc.eogm import EogmConfig, GridSpec, process_segment
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.schema import DatasetConfig
@@ -274,7 +280,11 @@ def generate_dataset(
         ShardError: when the directory holds a manifest or segments made with other settings
             (and ``overwrite`` is false); for ``merge``, when a segment is missing, broken or
             made with other settings (all of them named in one line).
-        RuntimeError: when a segment fails; the segments finished so far are kept.
+        StorageError: the disk is full or ``out_dir`` read-only (:mod:`dpocc.atomic`): one
+            line naming the path that failed and how many segments are finished and kept,
+            raised once the running segments have ended and no temporary file of the failed
+            one is left; the same call again resumes after the finished segments.
+        RuntimeError: when a segment fails otherwise; the segments finished so far are kept.
     """
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 0:
         raise ConfigError(f"workers must be a non-negative integer, got {workers!r}")
@@ -288,8 +298,9 @@ def generate_dataset(
         raise ConfigError("merge=true generates nothing: it cannot be given with overwrite=true")
     dataset = _check_dataset_settings(dataset or {})
     root = Path(out_dir)
-    root.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(root)
+    with storage_errors(root, f"nothing is written; {storage_advice(None)}"):
+        root.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(root)
     names = [str(n) for n in source.segment_names()]
     if not names:
         raise ConfigError("the source has no segments (check its config: source.*)")
@@ -305,7 +316,8 @@ def generate_dataset(
     settings = {**seg_settings, "dataset": dataset}
     manifest_path = root / MANIFEST_NAME
     if overwrite:
-        manifest_path.unlink(missing_ok=True)
+        with storage_errors(manifest_path, f"nothing is removed; {storage_advice(None)}"):
+            manifest_path.unlink(missing_ok=True)
     elif manifest_path.exists():
         try:
             old = json.loads(manifest_path.read_text())
@@ -354,39 +366,10 @@ def generate_dataset(
         _refuse_merge(root, names, todo, other, broken)
 
     job_args = (grid.to_dict(), eogm.to_dict(), str(root), segment_hash, seg_settings)
-    with _progress(progress) as bar:
-        task = bar.add_task("eOGMs", total=len(mine), completed=len(mine) - len(todo))
-        if workers == 0:
-            for name in todo:
-                bar.update(task, description=f"eOGMs {name}")
-                try:
-                    records[name] = _segment_job(source, name, *job_args)
-                except Exception as exc:
-                    raise RuntimeError(f"segment {name!r} failed: {exc}") from exc
-                bar.advance(task)
-        elif todo:
-            ctx = multiprocessing.get_context("spawn")
-            with cf.ProcessPoolExecutor(
-                max_workers=min(workers, len(todo)),
-                mp_context=ctx,
-                initializer=_init_worker,
-                initargs=(os.getpid(),),
-            ) as pool:
-                futures = {pool.submit(_segment_job, source, n, *job_args): n for n in todo}
-                try:
-                    for fut in cf.as_completed(futures):
-                        name = futures[fut]
-                        try:
-                            records[name] = fut.result()
-                        except Exception as exc:
-                            raise RuntimeError(f"segment {name!r} failed: {exc}") from exc
-                        bar.advance(task)
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
-        bar.update(task, description="eOGMs")
-
+    try:
+        _run_segments(source, todo, mine, records, job_args, workers, progress)
+    except StorageError as exc:  # raised after the pool's running segments ended
+        raise _storage_fault(exc, root, mine, segment_hash, manifest=shard is None) from exc
     summary: dict[str, Any] = {
         "out_dir": str(root),
         "manifest": None,
@@ -406,7 +389,10 @@ def generate_dataset(
         grid=grid.to_dict(),
         dataset=dataset,
     )
-    path = write_manifest(root, manifest)
+    try:
+        path = write_manifest(root, manifest)
+    except StorageError as exc:
+        raise _storage_fault(exc, root, mine, segment_hash, manifest=True) from exc
     empty = empty_splits(manifest)
     for split, reason in empty.items():
         refused = " (dpocc.train refuses a dataset without it)" if split != "test" else ""
@@ -418,6 +404,88 @@ def generate_dataset(
         "empty_splits": empty,
         "stats": manifest["stats"],
     }
+
+
+def _run_segments(
+    source: Any,
+    todo: Sequence[str],
+    mine: Sequence[str],
+    records: dict[str, dict[str, Any]],
+    job_args: tuple[Any, ...],
+    workers: int,
+    progress: bool,
+) -> None:
+    """Generate the segments ``todo`` (of this run's ``mine``) into ``records``, in this process
+    or in ``workers`` processes. A :class:`StorageError` is raised as it is, once the pool's
+    running segments have ended; any other failure as a RuntimeError naming the segment."""
+    with _progress(progress) as bar:
+        task = bar.add_task("eOGMs", total=len(mine), completed=len(mine) - len(todo))
+        if workers == 0:
+            for name in todo:
+                bar.update(task, description=f"eOGMs {name}")
+                try:
+                    records[name] = _segment_job(source, name, *job_args)
+                except StorageError:
+                    raise
+                except Exception as exc:
+                    raise RuntimeError(f"segment {name!r} failed: {exc}") from exc
+                bar.advance(task)
+        elif todo:
+            ctx = multiprocessing.get_context("spawn")
+            with cf.ProcessPoolExecutor(
+                max_workers=min(workers, len(todo)),
+                mp_context=ctx,
+                initializer=_init_worker,
+                initargs=(os.getpid(),),
+            ) as pool:
+                futures = {pool.submit(_segment_job, source, n, *job_args): n for n in todo}
+                try:
+                    for fut in cf.as_completed(futures):
+                        name = futures[fut]
+                        try:
+                            records[name] = fut.result()
+                        except StorageError:
+                            raise
+                        except Exception as exc:
+                            raise RuntimeError(f"segment {name!r} failed: {exc}") from exc
+                        bar.advance(task)
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+        bar.update(task, description="eOGMs")
+
+
+def _storage_fault(
+    exc: StorageError, root: Path, mine: Sequence[str], segment_hash: str, manifest: bool
+) -> StorageError:
+    """The one line of a full or read-only disk during generation: the path that failed, how
+    many of this run's segments are finished and kept (checked on disk, after the workers
+    ended), and how to resume. Temporary files of this machine's ended writers are removed
+    first, so that none of the failed segment is left."""
+    try:
+        left: list[Path] | None = [p for p in remove_stale_temporaries(root) if p.exists()]
+    except OSError:
+        left = None  # not known
+    done = 0
+    for name in mine:
+        try:
+            rec = read_segment_record(root, name)
+        except ShardError:
+            continue
+        if rec is not None and rec.get("segment_hash") == segment_hash:
+            done += 1
+    notes = []
+    if left is not None:
+        notes.append(f"{len(left)} temporary files left" if left else "no temporary files left")
+    if manifest:
+        exists = (root / MANIFEST_NAME).exists()
+        notes.append("the earlier manifest kept unchanged" if exists else "no manifest written")
+    kept = f"{done} of {len(mine)} segments finished and kept"
+    kept += f" ({', '.join(notes)})" if notes else ""
+    return StorageError(
+        exc.path, exc.reason, f"{kept}; {storage_advice(exc.errno)} to resume", exc.errno
+    )
 
 
 def _refuse_merge(

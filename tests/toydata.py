@@ -117,3 +117,89 @@ class MarkedToySource:
     def frames(self, name: str):
         Path(self.marker_dir, name).touch()
         yield from self.toy.frames(name)
+
+
+class FullDisk:
+    """A disk that takes ``budget`` more bytes, for tests of a full or read-only disk.
+
+    Its :meth:`open` stands in for the builtin ``open`` of a module (``monkeypatch.setattr(module,
+    "open", disk.open, raising=False)``): a file opened for writing whose path contains
+    ``match`` (any, when None) writes until the budget, shared by all such files, is spent, then
+    raises ``OSError(ENOSPC)`` with no file name, as a real ``write`` does; with ``error`` set
+    (``errno.EROFS``, ``errno.EACCES``) opening such a file raises that error, naming the file,
+    as a real ``open`` in a read-only directory does. Other files open as usual.
+    """
+
+    def __init__(self, budget: int = 0, match: str | None = None, error: int | None = None):
+        self.left = int(budget)
+        self.match = match
+        self.error = error
+        self.opened: list[str] = []
+
+    def open(self, file, mode="r", *args, **kwargs):
+        import builtins
+
+        hit = any(c in mode for c in "wax+") and (self.match is None or self.match in str(file))
+        if hit:
+            self.opened.append(str(file))
+            if self.error is not None:
+                raise OSError(self.error, os.strerror(self.error), str(file))
+        fh = builtins.open(file, mode, *args, **kwargs)
+        return _FillingFile(fh, self) if hit else fh
+
+
+class _FillingFile:
+    """A file of a :class:`FullDisk`: ``write`` stops at the disk's budget."""
+
+    def __init__(self, fh, disk: FullDisk) -> None:
+        self._fh = fh
+        self._disk = disk
+
+    def write(self, data):
+        import errno
+
+        n = len(data) if isinstance(data, str) else memoryview(data).nbytes
+        if n <= self._disk.left:
+            self._disk.left -= n
+            return self._fh.write(data)
+        part = data[: self._disk.left] if isinstance(data, str) else bytes(data)[: self._disk.left]
+        self._fh.write(part)
+        self._disk.left = 0
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._fh.close()
+
+
+class DiskFullToySource:
+    """A :class:`dpocc.eogm.toy.ToySource` whose segment ``full_segment`` meets a full disk while
+    the file ``full_flag`` exists (it holds the bytes left, e.g. ``0``): in the process that
+    generates that segment (a generation worker too), the shard writer's files of that segment
+    stop at that budget (:class:`FullDisk`). Removing the file frees the space; the source's
+    settings stay the same, so that the same command resumes."""
+
+    def __init__(self, full_flag: str, full_segment: str, **toy: object) -> None:
+        from dpocc.eogm.toy import ToySource
+
+        self.full_flag = full_flag
+        self.full_segment = full_segment
+        self.toy = ToySource(**toy)
+
+    def segment_names(self) -> list[str]:
+        return self.toy.segment_names()
+
+    def frames(self, name: str):
+        flag = Path(self.full_flag)
+        if name == self.full_segment and flag.exists():
+            import dpocc.shards.writer as writer
+            from dpocc.shards import segment_dir_name
+
+            disk = FullDisk(int(flag.read_text() or 0), match=segment_dir_name(name))
+            writer.open = disk.open
+        yield from self.toy.frames(name)

@@ -16,6 +16,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from dpocc.atomic import storage_error, storage_reason
 from dpocc.shards.format import (
     FORMAT,
     FORMAT_VERSION,
@@ -171,9 +172,20 @@ def _total_stats(stats: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def write_manifest(root: str | Path, manifest: Mapping[str, Any]) -> Path:
-    """Write ``manifest.json`` atomically; returns its path."""
+    """Write ``manifest.json`` atomically; returns its path.
+
+    Raises:
+        dpocc.atomic.StorageError: the disk is full or the directory read-only; the temporary
+            file is removed and an earlier manifest, if any, is unchanged.
+    """
     path = Path(root) / MANIFEST_NAME
-    _write_json_atomic(path, manifest)
+    try:
+        _write_json_atomic(path, manifest)
+    except OSError as exc:
+        if storage_reason(exc) is None:
+            raise
+        kept = "the earlier one is kept unchanged" if path.exists() else "none is written"
+        raise storage_error(exc, path, f"{kept}, no temporary file is left") from exc
     return path
 
 

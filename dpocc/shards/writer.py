@@ -8,6 +8,11 @@ names carry the writer's process id and machine (``.tmp-<pid>@<host>-...``): a r
 of its machine's dead processes, and those of another machine (jobs sharing the directory,
 ``dpocc.generate shard=i/n``) only once they are :data:`FOREIGN_STALE_S` old.
 
+A full or read-only disk (:data:`dpocc.atomic.STORAGE_ERRNOS`) while writing a segment raises a
+:class:`dpocc.atomic.StorageError` naming the file that failed (under the segment's final name),
+after the segment's temporary directory is removed: the segment is then absent, as if never
+started, and the manifest's temporary file is removed likewise.
+
 Importing this module does not import torch.
 """
 
@@ -28,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from dpocc.atomic import storage_error, storage_reason
 from dpocc.shards.format import (
     FORMAT_VERSION,
     SEGMENT_RECORD,
@@ -58,18 +64,32 @@ def _temporary_name(prefix: str, name: str) -> str:
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
+    """Write ``obj`` as JSON to ``path`` through a temporary file, removed if anything fails."""
     tmp = path.with_name(_temporary_name(_TMP_PREFIX, path.name))
-    with open(tmp, "w") as f:
-        json.dump(obj, f, sort_keys=True, indent=1, allow_nan=False)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            json.dump(obj, f, sort_keys=True, indent=1, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def _write_npy(path: Path, array: np.ndarray) -> dict[str, Any]:
+    """Write ``array`` as ``.npy`` (the bytes of :func:`numpy.save`) and describe the file.
+
+    The data go through the file's own ``write``, not :meth:`numpy.ndarray.tofile`, whose
+    failure on a full disk carries no errno ("N requested and M written").
+    """
+    array = np.ascontiguousarray(array)
     with open(path, "wb") as f:
-        np.lib.format.write_array(f, np.ascontiguousarray(array), allow_pickle=False)
+        header = np.lib.format.header_data_from_array_1_0(array)
+        np.lib.format.write_array_header_1_0(f, header)
+        f.write(array.reshape(-1).view(np.uint8).data)
         f.flush()
         os.fsync(f.fileno())
     return {
@@ -181,17 +201,22 @@ def write_segment(
     check_values("masses", masses, f"segment {name!r}")
     check_values("mask", mask, f"segment {name!r}")
     seg_root = Path(root) / SEGMENTS_DIR
-    seg_root.mkdir(parents=True, exist_ok=True)
     dirname = segment_dir_name(name)
     final = seg_root / dirname
     tmp = seg_root / _temporary_name(_TMP_PREFIX, dirname)
-    tmp.mkdir()
     try:
-        files = {
-            "masses": _write_npy(tmp / "masses.npy", masses),
-            "mask": _write_npy(tmp / "mask.npy", mask),
-            "poses": _write_npy(tmp / "poses.npy", poses),
-        }
+        seg_root.mkdir(parents=True, exist_ok=True)
+        tmp.mkdir()
+    except OSError as exc:
+        if storage_reason(exc) is None:
+            raise
+        raise storage_error(exc, seg_root, f"no part of segment {name!r} is written") from exc
+    writing = final
+    try:
+        files = {}
+        for key, array in (("masses", masses), ("mask", mask), ("poses", poses)):
+            writing = final / f"{key}.npy"
+            files[key] = _write_npy(tmp / writing.name, array)
         record = {
             "format_version": FORMAT_VERSION,
             "name": name,
@@ -205,7 +230,9 @@ def write_segment(
             "settings": dict(settings or {}),
             "stats": dict(stats or {}),
         }
+        writing = final / SEGMENT_RECORD
         _write_json_atomic(tmp / SEGMENT_RECORD, record)
+        writing = final
         if final.exists():
             old = seg_root / _temporary_name(_OLD_PREFIX, dirname)
             os.rename(final, old)
@@ -213,7 +240,10 @@ def write_segment(
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.rename(tmp, final)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        if storage_reason(exc) is None:
+            raise
+        left = f"its temporary {tmp} is left" if tmp.exists() else "its temporary files removed"
+        raise storage_error(exc, writing, f"no part of segment {name!r} is kept ({left})") from exc
     return record
