@@ -17,6 +17,11 @@ every metric at every predicted step, with the window's segment and first frame
 Each result also carries its ``cost`` (:mod:`dpocc.cost`): the parameters, the FLOPs of one
 forward pass of one window, and the windows per second of the forward pass alone over the scored
 windows, with the machine (CPU model or CUDA device), its thread count and torch's version.
+
+Every result file is written whole or not at all (:mod:`dpocc.atomic`): a full disk or a
+read-only directory ends the command with one line naming the file, the earlier version of it
+kept unchanged and no temporary file left; the same command again, once there is space, writes
+them all.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import lightning as L
 from omegaconf import OmegaConf
 
 from dpocc import paired, rundir
+from dpocc.atomic import atomic_write, storage_errors, write_text
 from dpocc.checkpoints import load_forecaster
 from dpocc.cost import CostMeter, ForwardTimer, cost_record, count_flops
 from dpocc.errors import ConfigError, one_line_errors
@@ -89,7 +95,7 @@ def write_windows(
 
 def _write_csv(path: Path, results: dict[str, Any], step_seconds: float) -> None:
     names = [*METRIC_NAMES, *(m for m in OCCUPANCY_NAMES if m in results)]
-    with path.open("w", newline="") as fh:
+    with atomic_write(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["step", "time_s", *[f"{m}{s}" for m in names for s in ("", "_se")]])
         horizon = len(results[METRIC_NAMES[0]]["per_step"])
@@ -188,13 +194,14 @@ def evaluate_run(
         **metrics,
     }
     out = run_dir / rundir.EVAL
-    out.mkdir(exist_ok=True)
+    with storage_errors(out):
+        out.mkdir(exist_ok=True)
     meta = {k: results[k] for k in ("model", "split", "extrap_start", "checkpoint")}
     # the windows first: a stop before the JSON leaves them unlike it, which the report refuses
     write_windows(
         paired.windows_path(out, split), ids.segments, ids.starts, module.test_metrics, meta
     )
-    (out / f"{split}_metrics.json").write_text(json.dumps(results, indent=2))
+    write_text(out / f"{split}_metrics.json", json.dumps(results, indent=2))
     _write_csv(out / f"{split}_metrics.csv", metrics, step_seconds)
     return results
 
@@ -289,10 +296,11 @@ def evaluate_baseline(
         "cost": cost_record(0, flops or 0, timer.seconds, timer.windows, "cpu", batch_size),
         **res,
     }
-    out.mkdir(parents=True, exist_ok=True)
+    with storage_errors(out):
+        out.mkdir(parents=True, exist_ok=True)
     meta = {k: results[k] for k in ("model", "split", "extrap_start")}
     write_windows(paired.windows_path(out, split), segments, starts, metrics, meta)
-    (out / f"{split}_metrics.json").write_text(json.dumps(results, indent=2))
+    write_text(out / f"{split}_metrics.json", json.dumps(results, indent=2))
     _write_csv(out / f"{split}_metrics.csv", res, step_seconds)
     return results
 

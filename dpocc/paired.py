@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from dpocc.atomic import atomic_write, storage_errors
 from dpocc.errors import ConfigError
 
 __all__ = [
@@ -106,7 +105,8 @@ def save_windows(
     meta: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write the per-window metrics to ``path`` (``.npz``) atomically (a temporary file in the
-    same directory, then :func:`os.replace`).
+    same directory, then :func:`os.replace`: :func:`dpocc.atomic.atomic_write`); a full or
+    read-only disk is a :class:`dpocc.atomic.StorageError`, the earlier file left unchanged.
 
     Args:
         segments, starts: ``(N,)`` identities of the windows (segment name, first frame).
@@ -126,17 +126,12 @@ def save_windows(
             raise ValueError(f"values[{name!r}] must be ({n}, T), got shape {v.shape}")
         arrays[f"metric_{name}"] = v
     info = {"format": WINDOWS_FORMAT, **(meta or {})}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(
-                fh, segment=seg, start=start, meta=np.asarray(json.dumps(info)), **arrays
-            )
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with storage_errors(path.parent):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "wb") as fh:
+        np.savez_compressed(
+            fh, segment=seg, start=start, meta=np.asarray(json.dumps(info)), **arrays
+        )
     return path
 
 

@@ -31,6 +31,10 @@ Table I (no paper values), dashed grey curves of Figure 4 and rows of Figure 3. 
 Runs are named by their network, the overrides that tell them apart and their training stage
 (``PredNet, alpha=10, stage 1``; :mod:`dpocc.labels`), in the table and in every figure.
 - ``tb/``: the same figures and table in TensorBoard.
+
+Each table, figure and the GIF is written whole or not at all (:mod:`dpocc.atomic`): a full disk
+or a read-only ``--out`` ends the command with one line naming the file, its earlier version kept
+unchanged and no temporary file left; the same command again, once there is space, writes them.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ import numpy as np
 import torch
 
 from dpocc import paired, rundir
+from dpocc.atomic import atomic_write, save_figure, storage_errors, write_text
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.cost import COST_CSV_HEAD, COST_HEAD, cost_cells, cost_csv, cost_note, machine_marks
@@ -282,7 +287,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
     notes = paired.notes(comparison, {m: t for m, t, _, _ in PAIRED_COLUMNS})
     notes.append(cost_note(costs, [r["label"] for r in results]))
     md = head + "\n".join(rows) + "\n" + "".join(f"\n{note}\n" for note in notes)
-    (out_dir / "table1.md").write_text(md)
+    write_text(out_dir / "table1.md", md)
     paired_csv_head = []
     for m, _, _, unit in PAIRED_COLUMNS:
         sfx = _scale_suffix(unit)
@@ -293,7 +298,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 f"{m}_diff_{other}_resolved",
             ]
         paired_csv_head.append(f"{m}_best_baseline")
-    with (out_dir / "table1.csv").open("w", newline="") as fh:
+    with atomic_write(out_dir / "table1.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
             [
@@ -372,7 +377,7 @@ def table2(results: list[dict[str, Any]], out_dir: Path) -> str:
     if missing:
         notes.append("No occupancy scores for " + ", ".join(missing) + " (evaluate them again).")
     md = head + "\n".join(rows) + "\n" + "".join(f"\n{n}\n" for n in notes)
-    (out_dir / "table2.md").write_text(md)
+    write_text(out_dir / "table2.md", md)
     return md
 
 
@@ -421,7 +426,7 @@ def reliability_figure(results: list[dict[str, Any]], path: Path) -> plt.Figure 
         ax.legend(fontsize=7, loc="upper left")
     for ax in list(axes.flat)[len(rows) :]:
         ax.set_visible(False)
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     return fig
 
 
@@ -459,7 +464,7 @@ def figure4(results: list[dict[str, Any]], path: Path) -> plt.Figure:
     fig.legend(
         axes[0].get_lines(), legend_labels, loc="outside right upper", fontsize=8, frameon=False
     )
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     return fig
 
 
@@ -555,7 +560,7 @@ def figure_curves(results: list[dict[str, Any]], path: Path) -> plt.Figure:
                     ax.plot(steps[i], values[i], marker="*", ms=11, color=colour, mec="k", mew=0.5)
     labels = [wrap_label(name, LEGEND_WIDTH) for name in legend]
     fig.legend(list(legend.values()), labels, loc="outside right upper", fontsize=8, frameon=False)
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     return fig
 
 
@@ -626,7 +631,10 @@ def write_gif(
                 xy = (i * (tile + gap) + 1, 2 + line_h * (j + 1))
                 draw.text(xy, line, fill=(0, 0, 0), font=font)
         frames.append(im)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=frame_ms, loop=0)
+    with atomic_write(path, "wb") as fh:
+        frames[0].save(
+            fh, format="GIF", save_all=True, append_images=frames[1:], duration=frame_ms, loop=0
+        )
     return names
 
 
@@ -763,12 +771,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.sweep is not None:
         if args.runs or args.baselines:
             p.error("--sweep takes the multirun directory alone (no runs, no --baselines)")
-        with one_line_errors("dpocc.report"):
+        with one_line_errors("dpocc.report"), storage_errors(args.out):
             _sweep_main(args)
         return
     if not args.runs and not args.baselines:
         p.error("give evaluated run directories and/or --baselines DIR ...")
-    with one_line_errors("dpocc.report"):
+    with one_line_errors("dpocc.report"), storage_errors(args.out):
         _main(args)
 
 

@@ -27,7 +27,8 @@ per-window values are ``<run>/test_windows.npz`` (its own test after training) o
 ``<run>/eval/test_windows.npz`` (``python -m dpocc.evaluate``); a job without them has no Δ,
 as the footnote under the table says. ``sweep.csv`` has the same numbers, unscaled.
 
-A job without a finished run is listed on the console and left out.
+A job without a finished run is listed on the console and left out. Each file is written whole
+or not at all (:mod:`dpocc.atomic`; a full or read-only disk is one line naming it).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from matplotlib.ticker import NullFormatter, ScalarFormatter
 from omegaconf import OmegaConf
 
 from dpocc import paired, rundir
+from dpocc.atomic import atomic_write, save_figure, write_text
 from dpocc.cost import (
     COST_CSV_HEAD,
     COST_HEAD,
@@ -281,8 +283,8 @@ def sweep_report(
     labels = [f"job {r['job']}" for r in rows] + [BASELINE_NAMES[b["name"]] for b in base_rows]
     notes.append(cost_note(costs, labels))
     text = "\n".join(md) + "\n" + "".join(f"\n{note}\n" for note in notes)
-    (out / "sweep.md").write_text(text)
-    with (out / "sweep.csv").open("w", newline="") as fh:
+    write_text(out / "sweep.md", text)
+    with atomic_write(out / "sweep.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(csv_head)
         writer.writerows(csv_rows)
@@ -402,5 +404,5 @@ def _plot(
             ax.yaxis.set_minor_formatter(NullFormatter())
     handles, names = axes[0].get_legend_handles_labels()
     fig.legend(handles, names, loc="outside right upper", fontsize=8, frameon=False)
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from dpocc.atomic import save_figure
+
 __all__ = [
     "BASELINE_STYLE",
     "COLOUR_KEY",
@@ -287,7 +289,7 @@ def figure3(
         chars = int(size[0] / text_inches(1, 9)) - 2
         fig.suptitle("\n".join(textwrap.wrap(title, chars)), fontsize=9)
     if path is not None:
-        fig.savefig(path, dpi=130)
+        save_figure(fig, path, dpi=130)
     return fig
 
 

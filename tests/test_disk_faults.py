@@ -12,6 +12,7 @@ run.
 from __future__ import annotations
 
 import errno
+import json
 import os
 import shutil
 import subprocess
@@ -28,6 +29,7 @@ from dpocc.eogm import EogmConfig, GridSpec
 from dpocc.eogm.toy import ToySource
 from dpocc.errors import ErrorExit, one_line_errors
 from dpocc.generate import generate_dataset
+from dpocc.paired import load_windows
 from dpocc.shards import MANIFEST_NAME, SEGMENTS_DIR
 
 REPO = Path(__file__).resolve().parents[1]
@@ -247,3 +249,115 @@ def test_atomic_write_keeps_the_earlier_file_on_any_failure(tmp_path, monkeypatc
     monkeypatch.undo()
     dpocc.atomic.write_text(path, "new contents")
     assert path.read_text() == "new contents" and sorted(os.listdir(tmp_path)) == ["result.json"]
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@pytest.fixture(scope="module")
+def baselines(toy_dataset, tmp_path_factory) -> dict[str, Path]:
+    """Result directories of two baselines scored on the toy dataset."""
+    from dpocc.evaluate import evaluate_baseline
+
+    root = tmp_path_factory.mktemp("baselines")
+    for name in ("persistence", "vacuous"):
+        evaluate_baseline(name, toy_dataset, root / name)
+    return {name: root / name for name in ("persistence", "vacuous")}
+
+
+EARLIER = b"the earlier version\n"
+
+
+@pytest.mark.parametrize(
+    ("target", "error"),
+    [
+        ("test_windows.npz", errno.ENOSPC),
+        ("test_metrics.json", errno.ENOSPC),
+        ("test_metrics.csv", errno.ENOSPC),
+        ("test_metrics.json", errno.EROFS),
+    ],
+)
+def test_evaluation_results_on_a_full_or_read_only_disk(
+    toy_dataset, baselines, tmp_path, monkeypatch, capsys, target, error
+):
+    from dpocc.evaluate import main as evaluate_main
+
+    out = tmp_path / "persistence"
+    shutil.copytree(baselines["persistence"], out)
+    (out / target).write_bytes(EARLIER)
+    disk = FullDisk(50, match=target, error=None if error == errno.ENOSPC else error)
+    monkeypatch.setattr(dpocc.atomic, "open", disk.open, raising=False)
+    args = ["--baseline", "persistence", "--data", str(toy_dataset), "--out", str(out)]
+    msg = one_line(capsys, "dpocc.evaluate", evaluate_main, args)
+    if error == errno.ENOSPC:
+        assert msg == (
+            f"{out}/{target}: no space left on device; the earlier {target} is kept unchanged, "
+            "no temporary file is left; free space and rerun the same command"
+        )
+    else:
+        assert msg == (
+            f"{out}/{target}: the directory is read-only (read-only file system); the earlier "
+            f"{target} is kept unchanged, no temporary file is left; make the directory "
+            "writable (or write elsewhere) and rerun the same command"
+        )
+    assert disk.opened and (out / target).read_bytes() == EARLIER
+    assert temporaries(out) == []
+    monkeypatch.undo()
+    evaluate_main(args)
+    # the same command again writes a complete new file (the timing in "cost" differs)
+    if target.endswith(".npz"):
+        assert len(load_windows(out / target).starts) > 0
+    elif target.endswith(".json"):
+        assert json.loads((out / target).read_text())["model"] == "persistence"
+    else:
+        assert (out / target).read_text().splitlines()[-1].startswith("mean,")
+
+
+# --------------------------------------------------------------------------- the report
+
+
+@pytest.fixture(scope="module")
+def report_args(toy_dataset, baselines) -> list[str]:
+    return ["--baselines", *map(str, baselines.values()), "--data-root", str(toy_dataset)]
+
+
+@pytest.mark.parametrize(
+    ("target", "error"),
+    [
+        ("table1.md", errno.ENOSPC),
+        ("figure4.png", errno.ENOSPC),
+        ("sequence.gif", errno.ENOSPC),
+        ("table2.md", errno.EACCES),
+    ],
+)
+def test_report_files_on_a_full_or_read_only_disk(
+    report_args, tmp_path, monkeypatch, capsys, target, error
+):
+    from dpocc.report import main as report_main
+
+    out = tmp_path / "report"
+    report_main([*report_args, "--out", str(out)])
+    capsys.readouterr()
+    written = tree(out)
+    (out / target).write_bytes(EARLIER)
+    disk = FullDisk(200, match=target, error=None if error == errno.ENOSPC else error)
+    monkeypatch.setattr(dpocc.atomic, "open", disk.open, raising=False)
+    msg = one_line(capsys, "dpocc.report", report_main, [*report_args, "--out", str(out)])
+    if error == errno.ENOSPC:
+        assert msg == (
+            f"{out}/{target}: no space left on device; the earlier {target} is kept unchanged, "
+            "no temporary file is left; free space and rerun the same command"
+        )
+    else:
+        assert msg == (
+            f"{out}/{target}: the directory is read-only for this user (permission denied); the "
+            f"earlier {target} is kept unchanged, no temporary file is left; make the directory "
+            "writable (or write elsewhere) and rerun the same command"
+        )
+    assert disk.opened and (out / target).read_bytes() == EARLIER
+    assert temporaries(out) == []
+    monkeypatch.undo()
+    report_main([*report_args, "--out", str(out)])
+    assert (out / target).read_bytes() != EARLIER
+    if target.endswith(".md"):
+        assert (out / target).read_bytes() == written[target]
