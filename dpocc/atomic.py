@@ -106,14 +106,32 @@ def storage_error(exc: OSError, path: str | Path, survived: str | None = None) -
 def storage_errors(path: str | Path, survived: str | None = None) -> Iterator[None]:
     """Raise an ``OSError`` of a full or read-only disk (:func:`storage_reason`) raised inside
     as a :func:`storage_error`, naming the exception's own file when it has one, else
-    ``path``; any other exception propagates unchanged."""
+    ``path``; any other exception propagates unchanged.
+
+    A permission error (``EACCES``, ``EPERM``) is taken for a read-only directory only when
+    it names no file, or ``path``, a file under it or a directory above it (made on the way):
+    one on an input elsewhere (a file this user may not read) propagates unchanged.
+    """
     try:
         yield
     except OSError as exc:
         if storage_reason(exc) is None:
             raise
+        if exc.errno in (errno.EACCES, errno.EPERM) and not _on_the_way(exc.filename, path):
+            raise
         where = exc.filename if exc.filename is not None else path
         raise storage_error(exc, where, survived) from exc
+
+
+def _on_the_way(filename: Any, path: str | Path) -> bool:
+    """Whether ``filename`` (None: no file named) is ``path``, lies under it or above it."""
+    if filename is None:
+        return True
+    try:
+        name, where = Path(os.fsdecode(filename)).resolve(), Path(path).resolve()
+    except (TypeError, ValueError, OSError):
+        return False
+    return name.is_relative_to(where) or where.is_relative_to(name)
 
 
 def _temporary(path: Path) -> Path:

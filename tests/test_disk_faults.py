@@ -24,7 +24,7 @@ from toydata import FullDisk
 
 import dpocc.atomic
 import dpocc.shards.writer
-from dpocc.atomic import StorageError, atomic_write
+from dpocc.atomic import StorageError, atomic_write, storage_errors
 from dpocc.eogm import EogmConfig, GridSpec
 from dpocc.eogm.toy import ToySource
 from dpocc.errors import ErrorExit, one_line_errors
@@ -249,6 +249,18 @@ def test_atomic_write_keeps_the_earlier_file_on_any_failure(tmp_path, monkeypatc
     monkeypatch.undo()
     dpocc.atomic.write_text(path, "new contents")
     assert path.read_text() == "new contents" and sorted(os.listdir(tmp_path)) == ["result.json"]
+
+
+def test_a_permission_error_is_read_only_only_on_the_way_to_the_output(tmp_path):
+    out = tmp_path / "a" / "out"
+    denied = [out / "table1.md", tmp_path / "a"]  # the file written, a directory made for it
+    for name in denied:
+        with pytest.raises(StorageError, match="read-only for this user"), storage_errors(out):
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(name))
+    with pytest.raises(PermissionError), storage_errors(out):  # an input this user cannot read
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(tmp_path / "in.json"))
+    with pytest.raises(StorageError, match="no space left on device"), storage_errors(out):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "tb" / "events"))
 
 
 # --------------------------------------------------------------------------- evaluation
