@@ -93,13 +93,12 @@ def storage_error(exc: OSError, path: str | Path, survived: str | None = None) -
     Args:
         exc: the ``OSError`` (a write error carries no file name: ``path`` says which).
         path: the file or directory that could not be written.
-        survived: what is left intact and how to go on; default: nothing half-written is
-            left, and the advice to free space (or make the directory writable) and rerun.
+        survived: what is left intact (default: nothing half-written is left); the advice of
+            :func:`storage_advice` follows it.
     """
     reason = storage_reason(exc) or (exc.strerror or str(exc))
-    if survived is None:
-        survived = f"nothing half-written is left; {storage_advice(exc.errno)}"
-    return StorageError(path, reason, survived, exc.errno)
+    survived = survived or "nothing half-written is left"
+    return StorageError(path, reason, f"{survived}; {storage_advice(exc.errno)}", exc.errno)
 
 
 @contextlib.contextmanager
@@ -182,7 +181,7 @@ def atomic_write(
             else f"no {path.name} is written"
         )
         temporary = f"its temporary {tmp} is left" if left else "no temporary file is left"
-        raise storage_error(exc, path, f"{kept}, {temporary}; {storage_advice(exc.errno)}") from exc
+        raise storage_error(exc, path, f"{kept}, {temporary}") from exc
 
 
 def _remove(tmp: Path) -> bool:

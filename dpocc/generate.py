@@ -298,7 +298,7 @@ def generate_dataset(
         raise ConfigError("merge=true generates nothing: it cannot be given with overwrite=true")
     dataset = _check_dataset_settings(dataset or {})
     root = Path(out_dir)
-    with storage_errors(root, f"nothing is written; {storage_advice(None)}"):
+    with storage_errors(root, "nothing is written"):
         root.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(root)
     names = [str(n) for n in source.segment_names()]
@@ -316,7 +316,7 @@ def generate_dataset(
     settings = {**seg_settings, "dataset": dataset}
     manifest_path = root / MANIFEST_NAME
     if overwrite:
-        with storage_errors(manifest_path, f"nothing is removed; {storage_advice(None)}"):
+        with storage_errors(manifest_path, "nothing is removed"):
             manifest_path.unlink(missing_ok=True)
     elif manifest_path.exists():
         try:

@@ -179,6 +179,31 @@ def test_a_read_only_dataset_directory_is_one_line_and_resumes(
     assert generate(out)["generated"] == 2 and tree(out) == tree(reference)
 
 
+@pytest.mark.parametrize(
+    ("error", "line"),
+    [
+        (errno.ENOSPC, "no space left on device; nothing is written; free space"),
+        (
+            errno.EROFS,
+            "the directory is read-only (read-only file system); nothing is written; "
+            "make the directory writable (or write elsewhere)",
+        ),
+    ],
+    ids=["ENOSPC", "EROFS"],
+)
+def test_an_out_dir_that_cannot_be_made_is_one_line(tmp_path, monkeypatch, capsys, error, line):
+    out = tmp_path / "data" / "ds"
+
+    def mkdir(path, *args, **kwargs):
+        raise OSError(error, os.strerror(error), str(path))
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    msg = one_line(capsys, "dpocc.generate", generate, out)
+    assert msg == f"{out}: {line} and rerun the same command"
+    monkeypatch.undo()
+    assert sorted(os.listdir(tmp_path)) == []
+
+
 def _cli(conf: Path, out: Path, *extra: str) -> list[str]:
     return [
         sys.executable,
