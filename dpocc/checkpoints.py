@@ -3,10 +3,11 @@
 A ``.ckpt`` is a pickle; unpickled with ``torch.load(..., weights_only=False)`` it can call any
 function (an object whose ``__reduce__`` returns ``os.system`` runs a command on loading), and
 researchers load checkpoints made by others. Every checkpoint load of dpocc goes through
-:func:`read_checkpoint` or :func:`load_forecaster`, which use ``weights_only=True``: only tensors
-and plain Python values (dicts, lists, numbers, strings) are rebuilt, which is all a dpocc
-checkpoint holds. A file with anything else, or one that is truncated or corrupt, is refused
-with one line naming it (:class:`CheckpointError`), and nothing in it runs.
+:func:`read_checkpoint` (also :func:`dpocc.forecaster.load_forecaster`), with
+``weights_only=True``: only tensors and plain Python values (dicts, lists, numbers, strings)
+are rebuilt, which is all a dpocc checkpoint holds. A file with anything else, or one that is
+truncated or corrupt, is refused with one line naming it (:class:`CheckpointError`), and
+nothing in it runs.
 
 Checkpoints written by dpocc (:class:`AtomicCheckpointIO`) carry a SHA-256 digest of every tensor
 in them (:func:`tensor_digest`: each tensor's place in the checkpoint, dtype, shape and bytes)
@@ -19,9 +20,7 @@ The digest of 23 MB of tensors (a paper-size double prong with Adam's moments) t
 
 from __future__ import annotations
 
-import errno
 import hashlib
-import os
 import pickle
 import zipfile
 from pathlib import Path
@@ -30,16 +29,17 @@ from typing import Any
 import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 
+from dpocc.atomic import StorageError, atomic_write
 from dpocc.commands import resume_command
 from dpocc.errors import DpoccError
 
 __all__ = [
     "CHECKSUM_KEY",
+    "READ_ERRORS",
     "AtomicCheckpointIO",
     "CheckpointError",
-    "CheckpointWriteError",
-    "load_forecaster",
     "read_checkpoint",
+    "refusal",
     "tensor_digest",
 ]
 
@@ -51,22 +51,9 @@ class CheckpointError(DpoccError):
     """A checkpoint file that was refused or could not be read (one line, naming the file)."""
 
 
-class CheckpointWriteError(DpoccError):
-    """A checkpoint that could not be written (full disk, read-only directory): one line naming
-    the file, saying what survived and how to go on."""
-
-
-# Write failures that the user can fix (and then resume), by errno name.
-_WRITE_FAULTS = {
-    errno.ENOSPC: "no space left on the device",
-    errno.EDQUOT: "the disk quota is exhausted",
-    errno.EROFS: "the file system is read-only",
-    errno.EACCES: "permission denied",
-    errno.EPERM: "permission denied",
-}
-
-
-def _refusal(path: Path, err: BaseException) -> CheckpointError:
+def refusal(path: Path, err: BaseException) -> CheckpointError:
+    """The one-line :class:`CheckpointError` of a failed ``torch.load`` of ``path`` (one of
+    :data:`READ_ERRORS`): a refused pickle, or a truncated or corrupt file."""
     if isinstance(err, pickle.UnpicklingError):
         return CheckpointError(
             f"{path}: refused: the file holds objects other than tensors and plain values, "
@@ -74,6 +61,7 @@ def _refusal(path: Path, err: BaseException) -> CheckpointError:
             "file, convert it with torch.load(weights_only=False) yourself)"
         )
     first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    first = first.split(". ")[0].rstrip(".")  # torch adds sentences of advice
     return CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {first}")
 
 
@@ -121,10 +109,11 @@ def _verify(path: Path, checkpoint: dict[str, Any]) -> None:
 class AtomicCheckpointIO(TorchCheckpointIO):
     """Lightning's checkpoint writer, with two guarantees: the file carries the digest of its
     tensors (:data:`CHECKSUM_KEY`, checked by :func:`read_checkpoint`), and it is written to a
-    temporary file beside the target, flushed to disk, then renamed over it, so a process killed
-    while saving leaves the previous checkpoint whole. A failed write (e.g. a full disk) removes
-    the temporary file; a full disk, exhausted quota or read-only directory raises
-    :class:`CheckpointWriteError` (one line), anything else the original error."""
+    temporary file beside the target, flushed to disk, then renamed over it
+    (:func:`dpocc.atomic.atomic_write`), so a process killed while saving leaves the previous
+    checkpoint whole. A full disk, exhausted quota or read-only directory raises
+    :class:`dpocc.atomic.StorageError` (one line: the file, what survived, the command that
+    resumes); any other failure removes the temporary file and raises the original error."""
 
     def save_checkpoint(
         self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None
@@ -134,27 +123,22 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             return super().save_checkpoint(checkpoint, path, storage_options)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
         try:
-            with open(tmp, "wb") as fh:
+            with atomic_write(path, "wb") as fh:
                 torch.save(checkpoint, fh)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException as err:
-            tmp.unlink(missing_ok=True)
-            if isinstance(err, OSError) and err.errno in _WRITE_FAULTS:
-                run = path.parent.parent
-                raise CheckpointWriteError(
-                    f"{path}: {_WRITE_FAULTS[err.errno]}: the checkpoint was not written (no "
-                    f"temporary file left); the checkpoints already in {path.parent} are intact; "
-                    f"make room, then resume with: {resume_command(run)}"
-                ) from err
-            raise
+        except StorageError as err:
+            raise StorageError(
+                path,
+                err.reason,
+                "the checkpoint was not written (no temporary file left); the checkpoints "
+                f"already in {path.parent} are intact; make room, then resume with: "
+                f"{resume_command(path.parent.parent)}",
+                err.errno,
+            ) from err
         return None
 
 
-_READ_ERRORS = (pickle.UnpicklingError, RuntimeError, EOFError, UnicodeDecodeError, ValueError)
+READ_ERRORS = (pickle.UnpicklingError, RuntimeError, EOFError, UnicodeDecodeError, ValueError)
 
 
 def read_checkpoint(path: str | Path, *, mmap: bool = False, verify: bool = True) -> dict[str, Any]:
@@ -175,26 +159,8 @@ def read_checkpoint(path: str | Path, *, mmap: bool = False, verify: bool = True
         raise FileNotFoundError(f"{path}: no such checkpoint file")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
-    except (*_READ_ERRORS, zipfile.BadZipFile) as err:
-        raise _refusal(path, err) from err
+    except (*READ_ERRORS, zipfile.BadZipFile) as err:
+        raise refusal(path, err) from err
     if verify:
         _verify(path, checkpoint)
     return checkpoint
-
-
-def load_forecaster(path: str | Path) -> Any:
-    """The :class:`dpocc.forecaster.OccupancyForecaster` of a checkpoint file, on the CPU.
-
-    The file is first read and its checksum verified by :func:`read_checkpoint`, then rebuilt
-    by Lightning, also with ``weights_only=True``.
-
-    Raises:
-        FileNotFoundError, CheckpointError: as :func:`read_checkpoint`.
-    """
-    from dpocc.forecaster import OccupancyForecaster
-
-    read_checkpoint(path, mmap=True)
-    try:
-        return OccupancyForecaster.load_from_checkpoint(path, map_location="cpu", weights_only=True)
-    except _READ_ERRORS as err:
-        raise _refusal(Path(path), err) from err

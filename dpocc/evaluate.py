@@ -38,9 +38,9 @@ from omegaconf import OmegaConf
 
 from dpocc import paired, rundir
 from dpocc.atomic import atomic_write, storage_errors, write_text
-from dpocc.checkpoints import load_forecaster
 from dpocc.cost import CostMeter, ForwardTimer, cost_record, count_flops
 from dpocc.errors import ConfigError, one_line_errors
+from dpocc.forecaster import load_forecaster
 from dpocc.metrics import (
     METRIC_NAMES,
     OCCUPANCY_NAMES,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -28,11 +29,12 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from dpocc import evidential
+from dpocc.checkpoints import READ_ERRORS, read_checkpoint, refusal
 from dpocc.losses import forecast_loss
 from dpocc.metrics import METRIC_NAMES, OCCUPANCY_NAMES, metric_results, metric_set, score_batch
 from dpocc.prong_signals import ProngDiagnostics, prong_grad_norms
 
-__all__ = ["OccupancyForecaster"]
+__all__ = ["OccupancyForecaster", "load_forecaster"]
 
 
 def _container(config: Mapping[str, Any] | DictConfig | None) -> dict[str, Any] | None:
@@ -395,3 +397,20 @@ class OccupancyForecaster(L.LightningModule):
                     logger.log_hyperparams(params, initial_hp_metrics)
                 else:
                     logger.log_hyperparams(params)
+
+
+def load_forecaster(path: str | Path) -> OccupancyForecaster:
+    """The :class:`OccupancyForecaster` of a checkpoint file, on the CPU.
+
+    The file is first read and its checksum verified by
+    :func:`dpocc.checkpoints.read_checkpoint`, then rebuilt by Lightning, also with
+    ``weights_only=True``: nothing in it runs.
+
+    Raises:
+        FileNotFoundError, CheckpointError: as :func:`~dpocc.checkpoints.read_checkpoint`.
+    """
+    read_checkpoint(path, mmap=True)
+    try:
+        return OccupancyForecaster.load_from_checkpoint(path, map_location="cpu", weights_only=True)
+    except READ_ERRORS as err:
+        raise refusal(Path(path), err) from err

@@ -27,8 +27,8 @@ def _load(run_dir: Path, data_root: str | None, split: str) -> tuple[Any, Any]:
     from omegaconf import OmegaConf
 
     from dpocc import rundir
-    from dpocc.checkpoints import load_forecaster
     from dpocc.errors import ConfigError
+    from dpocc.forecaster import load_forecaster
     from dpocc.shards import ShardDataset
 
     cfg = OmegaConf.load(run_dir / rundir.CONFIG)

@@ -569,7 +569,7 @@ def figure_curves(results: list[dict[str, Any]], path: Path) -> plt.Figure:
 
 
 def _load_module(run_dir: str, extrap_start: int) -> Any:
-    from dpocc.checkpoints import load_forecaster
+    from dpocc.forecaster import load_forecaster
 
     ckpt = rundir.find_checkpoint(Path(run_dir), "best")
     module = load_forecaster(ckpt)

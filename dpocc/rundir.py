@@ -50,7 +50,9 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from dpocc.atomic import StorageError, write_text
 from dpocc.checkpoints import CheckpointError, read_checkpoint
+from dpocc.commands import resume_command
 from dpocc.errors import ConfigError, DpoccError
 
 __all__ = [
@@ -101,15 +103,19 @@ def relocate(value: Any, old: str, new: str) -> Any:
 
 
 def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename it over ``path``: readers
-    see the old or the new file, never part of one; a failed write leaves no temporary file."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    """Write ``text`` to ``path`` whole or not at all (:func:`dpocc.atomic.write_text`): a file
+    the run commits. A full or read-only disk is one line that says the run's checkpoints are
+    intact and gives the command that resumes it."""
     try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        write_text(path, text)
+    except StorageError as err:
+        raise StorageError(
+            path,
+            err.reason,
+            f"{err.survived.split(';')[0]}; the run's checkpoints are intact; make room, then "
+            f"resume with: {resume_command(path.parent)}",
+            err.errno,
+        ) from err
 
 
 def eval_metrics(run_dir: str | Path, split: str = "test") -> Path:

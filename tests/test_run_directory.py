@@ -75,9 +75,12 @@ def test_a_failed_save_leaves_no_temporary_file_and_the_old_checkpoint(tmp_path,
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(torch, "save", full)
-    with pytest.raises(OSError, match="No space left"):
+    from dpocc.atomic import StorageError
+
+    with pytest.raises(StorageError, match="no space left on device") as err:
         _save(path, 2)
     assert path.read_bytes() == before and list(tmp_path.iterdir()) == [path]
+    assert "the checkpoint was not written" in str(err.value)
 
 
 def _run_with(tmp_path: Path) -> tuple[RunDirectory, Path]:
@@ -247,10 +250,10 @@ def test_a_full_disk_while_saving_a_checkpoint_is_one_line_and_resume_continues(
 ):
     import errno
 
-    import dpocc.checkpoints as checkpoints
     from test_train import _cfg
 
-    from dpocc.checkpoints import CheckpointWriteError
+    import dpocc.checkpoints as checkpoints
+    from dpocc.atomic import StorageError
     from dpocc.train import train
 
     run = tmp_path / "run"
@@ -265,10 +268,10 @@ def test_a_full_disk_while_saving_a_checkpoint_is_one_line_and_resume_continues(
 
     monkeypatch.setattr(checkpoints.torch, "save", full_on_the_third)
     cfg = _cfg(run, toy_dataset, "prednet", ["stage.max_epochs=3", "test_after_fit=false"])
-    with pytest.raises(CheckpointWriteError) as err:
+    with pytest.raises(StorageError) as err:
         train(cfg)
     line = str(err.value)
-    assert "\n" not in line and "no space left on the device" in line
+    assert "\n" not in line and "no space left on device" in line
     assert f"resume with: python -m dpocc.train resume={run}" in line
     assert not list(run.rglob("*.tmp")) and not (run / rundir.LOCK).exists()
     survived = sorted(p.name for p in (run / rundir.CHECKPOINTS).glob("*.ckpt"))
