@@ -281,3 +281,29 @@ def test_a_full_disk_while_saving_a_checkpoint_is_one_line_and_resume_continues(
 
     summary = train(compose_train([f"resume={run}"]))
     assert summary["epochs"] == 3 and (run / rundir.METRICS).is_file()
+
+
+def test_a_full_disk_while_committing_the_summary_is_one_line(tmp_path, monkeypatch):
+    import errno
+
+    import dpocc.atomic as atomic
+    from dpocc.atomic import StorageError
+
+    run = RunDirectory(tmp_path / "run")
+    run.path.mkdir()
+    real_open = open
+
+    def full(path, mode="r", *args, **kwargs):
+        if "w" in mode:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_open(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(atomic, "open", full, raising=False)
+    with pytest.raises(StorageError) as err:
+        run.write_summary({"epochs": 1})
+    assert str(err.value) == (
+        f"{run.path / rundir.METRICS}: no space left on device; no metrics.json is written, no "
+        "temporary file is left; the run's checkpoints are intact; make room, then resume with: "
+        f"python -m dpocc.train resume={run.path}"
+    )
+    assert list(run.path.iterdir()) == []
