@@ -29,7 +29,7 @@ threads: 1
 trainer:
   log_every_n_steps: 8
   num_sanity_val_steps: 0
-  max_time: "00:00:25:00"  # a cap per stage against a stalled machine
+  max_time: "00:00:20:00"  # a cap per stage against a stalled machine
 callbacks:
   progress: null     # no live bar: the logs stay readable
   early_stopping:

@@ -8,14 +8,16 @@ out: outputs/converged
 data_root: null
 generate:
   - grid=demo                      # 32 x 32 cells of 0.75 m (24 m square), as the demo
-  - source.num_segments=40
+  - source.num_segments=30
   - source.frames_per_segment=100  # 10 s segments: 5 non-overlapping test windows each
   - source.lidar.columns=1024
   - workers=2
-  # 16 training segments (about 380 windows: training windows lie in runs of frames with moving
-  # objects; a first try with 3 segments had 71 windows, and stage 2 began to overfit them after
-  # 32 steps), 3 validation segments, 21 test segments = 105 test windows.
-  - "dataset.split.fractions={train:0.4,val:0.075,test:0.525}"
+  # 7 training segments (about 300 windows: training windows lie in runs of frames with moving
+  # objects), 3 validation segments, 20 test segments = 100 test windows. Chosen by two tries:
+  # with 3 training segments (71 windows) stage 2 overfitted after 32 steps; with 16 (680
+  # windows) the double prong's stage 1 was still improving 1 % per epoch after 22 epochs
+  # (17 minutes), too slow for every network to converge within the study's 170 minutes.
+  - "dataset.split.fractions={train:0.24,val:0.1,test:0.66}"
   - dataset.val.stride=3           # about 80 validation windows, every one each epoch
 extra_generate: []
 train:
