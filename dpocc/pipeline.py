@@ -43,6 +43,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from dpocc import rundir
+from dpocc.atomic import write_text
 from dpocc.conf import CONF_DIR as _CONF
 from dpocc.errors import ConfigError, DpoccError, full_error, one_line_errors
 
@@ -264,6 +265,7 @@ class Pipeline:
             final_runs = [self.chain(model, seed) for model, seed in tasks]
         else:
             final_runs = self._parallel(tasks)
+        self.runs_table(tasks)
         report = self.report(final_runs, baselines)
         minutes = (time.perf_counter() - t0) / 60
         print(f"\npipeline {self.cfg.get('name', '')} finished in {minutes:.1f} min")
@@ -274,6 +276,45 @@ class Pipeline:
             "baselines": [str(b) for b in baselines],
             "minutes": minutes,
         }
+
+    def runs_table(self, tasks: list[tuple[str, int | None]]) -> Path:
+        """``<out>/runs.md``: per training run, the steps and epochs it took, what ended it
+        (``stopped_by`` of its ``metrics.json``: ``early_stopping`` means its validation MSE
+        stopped improving), its lowest validation MSE and the step of it, and its wall-clock
+        minutes (``timings.json``)."""
+        from dpocc.report import validation_curves
+
+        path = self.out / "timings.json"
+        times = json.loads(path.read_text()) if path.is_file() else {}
+        lines = [
+            "| network | seed | stage | steps | epochs | stopped by | best val/mse | at step "
+            "| minutes |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for model, seed in tasks:
+            for stage in STAGES:
+                run = self.run_dir(model, stage, seed)
+                summary = json.loads((run / rundir.METRICS).read_text())
+                curve = validation_curves(run)["mse"]
+                best = min(
+                    range(len(curve["values"])), key=curve["values"].__getitem__, default=None
+                )
+                best_cells = (
+                    f"{curve['values'][best]:.4g} | {curve['steps'][best]}"
+                    if best is not None
+                    else " | "
+                )
+                minutes = times.get(str(run.relative_to(self.out)))
+                lines.append(
+                    f"| {model} | {'' if seed is None else seed} | {stage} | "
+                    f"{summary['global_step']} | {summary['epochs']} | "
+                    f"{summary.get('stopped_by', '')} | {best_cells} | "
+                    f"{'' if minutes is None else f'{minutes / 60:.1f}'} |"
+                )
+        out = self.out / "runs.md"
+        write_text(out, "\n".join(lines) + "\n")
+        print(f"runs: {out}", flush=True)
+        return out
 
     def _parallel(self, tasks: list[tuple[str, int | None]]) -> list[Path]:
         """Runs the chains ``jobs`` at a time, in the preset's order. After a failure no new

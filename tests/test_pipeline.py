@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import threading
 import time
@@ -31,6 +32,14 @@ def _preset(tmp_path: Path, **changes) -> Path:
     return preset
 
 
+def _scalars(tb: Path, points: list[tuple[int, float]]) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(tb)) as writer:
+        for step, value in points:
+            writer.add_scalar("val/mse", value, step)
+
+
 class _FakeSteps:
     """Stands in for the step commands: a training step makes its run's checkpoint and
     metrics.json; records the commands, and how many ran at once."""
@@ -55,7 +64,9 @@ class _FakeSteps:
             run = Path(next(c for c in cmd if c.startswith("hydra.run.dir=")).split("=", 1)[1])
             (run / rundir.CHECKPOINTS).mkdir(parents=True)
             (run / rundir.CHECKPOINTS / "best-epoch000.ckpt").write_text("")
-            (run / rundir.METRICS).write_text("{}")
+            summary = {"global_step": 64, "epochs": 2, "stopped_by": "early_stopping"}
+            (run / rundir.METRICS).write_text(json.dumps(summary))
+            _scalars(run / "tb", [(32, 0.5), (64, 0.25)])
         if "dpocc.evaluate" in cmd:
             out = rundir.eval_metrics(Path(cmd[-1]), "test")
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -85,6 +96,10 @@ def test_seeds_get_their_own_runs_and_two_jobs_run_side_by_side(tmp_path, monkey
     assert not any(c.startswith("seed=") for c in trains[-1])  # prednet: the config's seed
     timings = OmegaConf.load(tmp_path / "out" / "timings.json")
     assert timings["runs/double_prong/seed3/one_step"] == 0.5 and len(timings) == 6
+    table = (tmp_path / "out" / "runs.md").read_text().splitlines()
+    assert len(table) == 2 + 6
+    assert table[4] == "| double_prong | 3 | one_step | 64 | 2 | early_stopping | 0.25 | 64 | 0.0 |"
+    assert table[-1].startswith("| prednet |  | recursive | 64 |")
 
 
 def test_after_a_failure_no_new_chain_starts_and_the_error_is_raised(tmp_path, monkeypatch):

@@ -55,7 +55,7 @@ DEMO_OVERRIDES = {
     ],
     "predrnnpp": ["model.hidden_channels=8", "model.kernel_size=3", "model.checkpoint=false"],
     "prednet": ["model.stack_sizes=[2,16,24]"],
-    # added after the demo (not in its pipeline preset): 8 encoder, 32 translator channels
+    # 8 encoder, 32 translator channels (in the demo since 2026-12-18)
     "simvp": ["model.hid_S=8", "model.hid_T=32"],
     "tau": ["model.hid_S=8", "model.hid_T=32"],
 }

@@ -18,10 +18,11 @@ train:
   # Narrower networks than the paper's, same architectures and code paths
   # (dpocc/conf/model_size/demo/): 212,156 / 135,546 / 38,282 / 120,526 parameters for the double
   # prong, MIM, PredRNN++ and PredNet on the 32 x 32 grid, against the paper's 1.9M / 6.9M /
-  # 1.6M / 1.2M (README), too slow to train in minutes on 2 CPU cores.
+  # 1.6M / 1.2M (README), too slow to train in minutes on 2 CPU cores; SimVP-gSTA and TAU
+  # 127,762 and 125,290 (1.75M and 1.70M at the paper's size, docs/models.md).
   - size=demo
   - test_after_fit=false           # the pipeline's evaluation step scores the test split
-models: [double_prong, mim, predrnnpp, prednet]
+models: [double_prong, mim, predrnnpp, prednet, simvp, tau]
 # Scored on the same test windows by the same metrics, into <out>/baselines/<name>/
 # (docs/baselines.md); rows of Table I and dashed curves of Figure 4.
 baselines: [persistence, ego_persistence, vacuous, constant_velocity]
