@@ -142,3 +142,46 @@ def test_tab_completion_of_the_console_scripts(tmp_path, script, line, expected)
     assert f"hydra_bash_completion {script}" in res.stdout  # registered for the script's name
     replies = [ln[len("reply:") :] for ln in res.stdout.splitlines() if ln.startswith("reply:")]
     assert replies == expected, res.stdout
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (
+            ["loss.alpah=1"],
+            "loss.alpah: no such setting (did you mean loss.alpha?); to add a new "
+            "one, write +loss.alpah=1",
+        ),
+        (
+            ["model=prednett"],
+            "model=prednett: Could not find 'model/prednett' (did you mean "
+            "model=prednet?); model is one of double_prong, mim, prednet, predrnnpp, simvp, tau",
+        ),
+        (
+            ["-m", "model=prednet,mimm"],
+            "model=mimm: Could not find 'model/mimm' (did you mean "
+            "model=mim?); model is one of double_prong, mim, prednet, predrnnpp, simvp, tau",
+        ),
+        (["model=prednet", "model.stack_sizes=[2,4]", "+extra=1", "~callbacks.progress"], None),
+        (["-m", "model=prednet,mim", "model.stack_sizes=[2,4]"], None),  # per job: Hydra's
+        (["experiment=demo", "demo_lr.recursive=1e-4", "hydra.run.dir=x"], None),
+    ],
+)
+def test_a_misspelt_override_is_one_line_with_the_closest_name(argv, line):
+    from dpocc.cli import unknown_override
+
+    assert unknown_override("train", argv) == line
+
+
+def test_the_entry_point_prints_it_as_one_line(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "dpocc.generate", "grid=tinyy"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 1
+    assert res.stderr.strip().splitlines() == [
+        "dpocc.generate: error: grid=tinyy: Could not find 'grid/tinyy' (did you mean "
+        "grid=tiny?); grid is one of cpu, demo, paper, small, tiny"
+    ]

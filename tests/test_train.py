@@ -309,10 +309,13 @@ def test_data_directory_without_shards(tmp_path):
         validate_config(_cfg(tmp_path, tmp_path / "missing", "prednet"))
 
 
-def test_unknown_model_lists_the_choices(tmp_path):
+def test_unknown_model_lists_the_choices_in_one_line(tmp_path):
     res = run_train_cli(["model=convlstm9000"], tmp_path)
-    assert res.returncode != 0
-    assert "Could not find 'model/convlstm9000'" in res.stderr
+    assert res.returncode == 1
+    assert res.stderr.strip().splitlines() == [
+        "dpocc.train: error: model=convlstm9000: Could not find 'model/convlstm9000'; model is "
+        "one of double_prong, mim, prednet, predrnnpp, simvp, tau"
+    ]
     assert "double_prong" in res.stderr and "predrnnpp" in res.stderr
 
 
