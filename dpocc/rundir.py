@@ -72,6 +72,7 @@ __all__ = [
     "checkpoint_step",
     "eval_metrics",
     "find_checkpoint",
+    "json_text",
     "relocate",
     "run_dir_of",
     "write_atomic",
@@ -116,6 +117,22 @@ def write_atomic(path: Path, text: str) -> None:
             f"resume with: {resume_command(path.parent)}",
             err.errno,
         ) from err
+
+
+def json_text(value: Any, indent: int = 2, _level: int = 0) -> str:
+    """``value`` as strict JSON (NaN refused) for people to read: objects one key per line,
+    lists of plain values on one line (a per-step list is one line, not 15)."""
+    pad, inner = " " * (indent * _level), " " * (indent * (_level + 1))
+    if isinstance(value, dict) and value:
+        items = [
+            f"{inner}{json.dumps(str(k))}: {json_text(v, indent, _level + 1)}"
+            for k, v in value.items()
+        ]
+        return "{\n" + ",\n".join(items) + f"\n{pad}}}"
+    if isinstance(value, list | tuple) and any(isinstance(v, dict | list | tuple) for v in value):
+        items = [f"{inner}{json_text(v, indent, _level + 1)}" for v in value]
+        return "[\n" + ",\n".join(items) + f"\n{pad}]"
+    return json.dumps(value, allow_nan=False)
 
 
 def eval_metrics(run_dir: str | Path, split: str = "test") -> Path:
@@ -465,5 +482,6 @@ class RunDirectory:
         write_atomic(self.path / CONFIG, OmegaConf.to_yaml(OmegaConf.create(saved)))
 
     def write_summary(self, summary: dict[str, Any]) -> None:
-        """``metrics.json`` (atomically): written last, it marks the run finished."""
-        write_atomic(self.path / METRICS, json.dumps(summary, indent=2, allow_nan=False))
+        """``metrics.json`` (atomically): written last, it marks the run finished. Strict JSON
+        (no NaN), objects indented, lists of numbers on one line each."""
+        write_atomic(self.path / METRICS, json_text(summary))

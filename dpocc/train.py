@@ -602,7 +602,29 @@ def _train(
             )
         run.write_summary(summary)
         (run_dir / rundir.CHECKPOINTS / rundir.INTERRUPTED).unlink(missing_ok=True)  # superseded
+        print(finished_line(run_dir, summary), flush=True)
     return summary
+
+
+def finished_line(run_dir: Path, summary: dict[str, Any]) -> str:
+    """The line a finished run prints: where it is, how long it trained and why it stopped,
+    its validation MSE (at the last validation) and its test MSE, dynamic MSE and IS."""
+
+    def mean(split: str, metric: str) -> str:
+        value = (summary.get(split) or {}).get(metric, {}).get("mean")
+        return "-" if value is None else f"{value:.4g}"
+
+    test = (
+        f"; test mse {mean('test', 'mse')}, dynamic mse {mean('test', 'dynamic_mse')}, "
+        f"is {mean('test', 'is')}"
+        if summary.get("test")
+        else ""
+    )
+    return (
+        f"finished {run_dir}: {summary['model']} {summary['stage']}, {summary['epochs']} epochs, "
+        f"{summary['global_step']} steps (stopped by {summary.get('stopped_by', '?')}); "
+        f"val mse {mean('val', 'mse')}{test}; all in {run_dir / rundir.METRICS}"
+    )
 
 
 # Overrides that train_stages sets for each stage itself: a job's own values are dropped.

@@ -307,3 +307,28 @@ def test_a_full_disk_while_committing_the_summary_is_one_line(tmp_path, monkeypa
         f"python -m dpocc.train resume={run.path}"
     )
     assert list(run.path.iterdir()) == []
+
+
+def test_metrics_json_is_strict_and_short_and_a_finished_run_says_where_it_is(tmp_path, capsys):
+    from dpocc.train import finished_line
+
+    summary = {
+        "model": "PredNet",
+        "stage": "one_step",
+        "epochs": 3,
+        "global_step": 9,
+        "stopped_by": "early_stopping",
+        "val": {"mse": {"mean": 0.0123456, "per_step": [0.1] * 15}},
+        "test": {"mse": {"mean": 0.02}, "dynamic_mse": {"mean": 0.003}, "is": {"mean": 2.5}},
+    }
+    run = RunDirectory(tmp_path)
+    run.write_summary(summary)
+    text = (tmp_path / rundir.METRICS).read_text()
+    assert json.loads(text) == summary and len(text.splitlines()) == 24  # by hand: 1 per key
+    with pytest.raises(ValueError):
+        run.write_summary({"val": float("nan")})
+    assert finished_line(tmp_path, summary) == (
+        f"finished {tmp_path}: PredNet one_step, 3 epochs, 9 steps (stopped by early_stopping); "
+        f"val mse 0.01235; test mse 0.02, dynamic mse 0.003, is 2.5; all in "
+        f"{tmp_path / rundir.METRICS}"
+    )
