@@ -484,5 +484,6 @@ def test_a_tiny_training_log_has_no_warning(reference):
     the model summary, progress and metrics, and no warning (a resume's log is checked in
     test_signal_mid_epoch_then_resume_equals_an_uninterrupted_run)."""
     log = (reference.parent / "log.txt").read_text()
-    assert "Total params" in log and "Testing" in log
+    assert "trainable parameters, 0 frozen" in log and "Testing" in log
+    assert "FLOPs" not in log and "Total Flops" not in log
     assert [line for line in log.splitlines() if WARNING.search(line)] == []

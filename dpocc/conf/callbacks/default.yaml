@@ -1,3 +1,7 @@
+summary:
+  # The layer table Lightning prints at the start, without its FLOPs column (always 0 here).
+  _target_: dpocc.quiet.ParameterSummary
+  max_depth: 1
 checkpoint:
   # The best epoch by val/mse (the test split is scored with it).
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
