@@ -76,7 +76,6 @@ def unknown_override(config_name: str, argv: Sequence[str]) -> str | None:
     ``~`` overrides are left to Hydra."""
     from hydra import compose, initialize_config_module
     from hydra.core.override_parser.overrides_parser import OverridesParser
-    from omegaconf import OmegaConf
 
     args = [a for a in argv if not a.startswith("-")]
     try:
@@ -115,7 +114,7 @@ def unknown_override(config_name: str, argv: Sequence[str]) -> str | None:
             continue
         if key.split(".")[0] in swept:
             continue
-        if OmegaConf.select(cfg, key, default=_ABSENT, throw_on_missing=False) is _ABSENT:
+        if not _has(cfg, key):
             known = known if known is not None else _leaf_keys(cfg) + list(groups)
             close = difflib.get_close_matches(key, known, n=1, cutoff=0.7)
             guess = f"{close[0]}=" if close and close[0] in groups else (close or [""])[0]
@@ -124,7 +123,20 @@ def unknown_override(config_name: str, argv: Sequence[str]) -> str | None:
     return None
 
 
-_ABSENT = object()
+def _has(cfg: object, key: str) -> bool:
+    """Whether the dotted ``key`` names a node of ``cfg``, without resolving any value (values
+    may interpolate ``${hydra:...}``, unset outside Hydra's run)."""
+    from omegaconf import DictConfig
+
+    node = cfg
+    for part in key.split("."):
+        if not isinstance(node, DictConfig):
+            return True  # inside a list or a value: Hydra checks it
+        child = node._get_node(part, validate_access=False)
+        if child is None:
+            return False
+        node = child
+    return True
 
 
 def refuse_unknown_overrides(config_name: str, prog: str) -> None:

@@ -173,6 +173,17 @@ def test_a_misspelt_override_is_one_line_with_the_closest_name(argv, line):
     assert unknown_override("train", argv) == line
 
 
+def test_generate_settings_are_checked_without_resolving_them():
+    from dpocc.cli import unknown_override
+
+    # out_dir interpolates ${hydra:...}, which only Hydra's run sets: not resolved by the check
+    assert unknown_override("generate", ["out_dir=x", "source.num_segments=3"]) is None
+    assert unknown_override("generate", ["source.num_segmnts=3"]) == (
+        "source.num_segmnts: no such setting (did you mean source.num_segments?); to add a new "
+        "one, write +source.num_segmnts=3"
+    )
+
+
 def test_the_entry_point_prints_it_as_one_line(tmp_path):
     res = subprocess.run(
         [sys.executable, "-m", "dpocc.generate", "grid=tinyy"],
