@@ -185,6 +185,17 @@ def _short_keys(keys: Sequence[str]) -> dict[str, str]:
     return {k: (s if counts[s] == 1 else k) for k, s in short.items()}
 
 
+def _display(value: str) -> str:
+    """A value as a label shows it: a number with more than 4 significant digits (an Optuna
+    trial's ``23.742999307421833``) as 4 (``23.74``); anything else as typed."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return value
+    short = f"{number:.4g}"
+    return short if len(short) < len(str(value)) and "e" not in short else value
+
+
 def run_labels(runs: Sequence[RunDescription]) -> list[str]:
     """One label per run, in order, never two alike (module docstring)."""
     varying = varying_keys(runs)
@@ -195,7 +206,8 @@ def run_labels(runs: Sequence[RunDescription]) -> list[str]:
         for key in run.overrides:
             if key in short:
                 value = run.overrides[key]
-                parts.append(f"~{short[key]}" if value == _DELETED else f"{short[key]}={value}")
+                shown = _display(value)
+                parts.append(f"~{short[key]}" if value == _DELETED else f"{short[key]}={shown}")
         if run.stage:
             parts.append(stage_label(run.stage))
         labels.append(", ".join(parts))

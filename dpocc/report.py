@@ -179,10 +179,10 @@ def _pm(metric: dict[str, Any], scale: float, digits: int = 2) -> str:
     return f"{metric['mean'] * scale:.{digits}f} ± {metric['se'] * scale:.{digits}f}"
 
 
-# The sampling standard errors (over the test windows) in table1.csv: metric, scale.
 # The baselines of table_horizons.md (dpocc.horizons): the one that copies the last frame and the
 # one that moves objects; a network must beat both before it can be said to predict motion.
 HORIZON_BASELINES = ("persistence", "constant_velocity")
+# The sampling standard errors (over the test windows) in table1.csv: metric, scale.
 WINDOW_SE_COLUMNS = (("mse", 1e2), ("dynamic_mse", 1e3), ("is", 1.0))
 
 
@@ -236,7 +236,7 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
     head = (
         "| model | params | "
         + " | ".join(COST_HEAD)
-        + " | MSE ×1e-2 | dynamic MSE ×1e-3 | IS | paper MSE ×1e-2 | "
+        + " | MSE ×1e-2 ↓ | dynamic MSE ×1e-3 ↓ | IS ↓ | paper MSE ×1e-2 | "
         "paper dynamic MSE ×1e-3 | paper IS |"
         + paired_head
         + "\n|---|---|---|---|---|---|---|---|---|---|"
@@ -244,8 +244,23 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
         + "\n"
     )
     rows, csv_rows = [], []
+    best = {
+        key: min(
+            (r[key]["mean"] for r in results if isinstance(r[key].get("mean"), int | float)),
+            default=None,
+        )
+        for key in ("mse", "dynamic_mse", "is")
+    }
+
+    def cell(r: dict[str, Any], key: str, scale: float) -> str:
+        text = _pm(r[key], scale)
+        return f"**{text}**" if r[key].get("mean") == best[key] else text
+
     for i, r in enumerate(results):
+        # the paper's values are of its stage-2 networks: not repeated on stage-1 rows
         paper = PAPER_TABLE.get(r["model"], ("", None, None, None))
+        if not r["baseline"] and run_stage(r["run_dir"]) == "one_step":
+            paper = ("", None, None, None)
         paper_cells = [f"{v:.2f}" if v is not None else "" for v in paper[1:]]
         diff_cells = []
         diff_csv: list[Any] = []
@@ -263,8 +278,8 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
         rows.append(
             f"| {r['label']} | {_params(r['parameters'])} | "
             + " | ".join(cost_cells(costs[i], marks))
-            + f" | {_pm(r['mse'], 1e2)} | "
-            f"{_pm(r['dynamic_mse'], 1e3)} | {_pm(r['is'], 1.0)} | "
+            + f" | {cell(r, 'mse', 1e2)} | "
+            f"{cell(r, 'dynamic_mse', 1e3)} | {cell(r, 'is', 1.0)} | "
             + " | ".join(paper_cells)
             + "".join(f" | {cell}" for cell in (diff_cells if shown else ()))
             + " |"
@@ -288,7 +303,11 @@ def table1(results: list[dict[str, Any]], out_dir: Path) -> str:
                 *_occupancy_csv(r),
             ]
         )
-    notes = paired.notes(comparison, {m: t for m, t, _, _ in PAIRED_COLUMNS})
+    notes = [
+        "↓: lower is better. **Bold** in the MSE, dynamic MSE and IS columns: the lowest of "
+        "the table; ± there: the standard error over the 15 predicted steps, as the paper's.",
+        *paired.notes(comparison, {m: t for m, t, _, _ in PAIRED_COLUMNS}),
+    ]
     notes.append(cost_note(costs, [r["label"] for r in results]))
     md = head + "\n".join(rows) + "\n" + "".join(f"\n{note}\n" for note in notes)
     write_text(out_dir / "table1.md", md)
