@@ -115,13 +115,16 @@ def horizon_table(
 ) -> str:
     """``table_horizons.md``: one table per baseline, a row per network configuration, a column
     per metric and horizon, and a last column counting the resolved wins / losses / unresolved
-    cells (horizons beyond the prediction not counted). Empty when no row has per-window values."""
+    cells (horizons beyond the prediction not counted). Empty when no row has per-window values
+    or every horizon lies beyond the predicted steps."""
     diffs = horizon_differences(rows, baselines, horizons)
     if not diffs:
         return ""
     parts = []
     cols = [(m, t, s, u, h) for m, t, s, u in METRICS for h in horizons]
-    n = next(d.n for r in diffs for d in r["cells"].values() if d is not None)
+    n = next((d.n for r in diffs for d in r["cells"].values() if d is not None), None)
+    if n is None:  # every horizon beyond the predicted steps
+        return ""
     for base in dict.fromkeys(r["baseline"] for r in diffs):
         head = "| network | seeds | " + " | ".join(
             f"{t} {h:g} s {u}".strip() for _, t, _, u, h in cols

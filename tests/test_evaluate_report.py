@@ -159,9 +159,12 @@ def test_table_and_curves_from_fake_runs(tmp_path):
     assert "Δ" not in lines[0] and "No Δ for any row: no per-window values" in md
     # mean of 3.0 * (1 + 0.1 k), k < 15, is 3.0 * 1.7 = 5.1 (x1e-2 for MSE), SE 1 % of it
     # parameters exact; no cost measured for these results: empty cells, and a footnote says so
+    # the lowest value of each metric in bold (the double prong's 5.10 against PredNet's 5.95)
     assert (
-        "| Double-prong | 1,878,716 |  |  | 5.10 ± 0.05 | 5.10 ± 0.05 | 5.10 ± 0.05 |" in lines[2]
+        "| Double-prong | 1,878,716 |  |  | **5.10 ± 0.05** | **5.10 ± 0.05** | **5.10 ± 0.05** |"
+        in lines[2]
     )
+    assert "| 5.95 ± 0.06 | 5.95 ± 0.06 | 5.95 ± 0.06 |" in lines[3] and "↓" in lines[0]
     assert "No cost for Double-prong, PredNet: evaluated before" in md
     assert f"{PAPER_TABLE['DoubleProng'][1]:.2f}" in lines[2]
     csv_rows = (tmp_path / "table1.csv").read_text().strip().splitlines()

@@ -67,3 +67,12 @@ def test_beyond_the_prediction_a_horizon_is_empty_and_the_verdict_counts_cells()
     assert diff["cells"][("is", 1.0)] is None and diff["cells"][("is", 0.5)].mean > 1
     assert "| **+101.50 ± 0.65** |  |  |" in horizon_table(rows, ["persistence"])  # 1.015 x 1e2
     assert horizon_table(rows, ["persistence"]).count("| 0 / 3 / 0 |") == 1
+
+
+def test_no_table_when_every_horizon_lies_beyond_the_prediction():
+    short = {m: np.ones((N, 3)) for m in ("mse", "dynamic_mse", "is")}
+    rows = [
+        _row("Net", "PredNet", "g", _windows(short)),
+        _row("Persistence", "persistence", "p", _windows(short), baseline=True),
+    ]
+    assert horizon_table(rows, ["persistence"]) == ""
