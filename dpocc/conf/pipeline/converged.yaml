@@ -12,12 +12,12 @@ generate:
   - source.frames_per_segment=100  # 10 s segments: 5 non-overlapping test windows each
   - source.lidar.columns=1024
   - workers=2
-  # 7 training segments (about 300 windows: training windows lie in runs of frames with moving
-  # objects), 3 validation segments, 20 test segments = 100 test windows. Chosen by two tries:
-  # with 3 training segments (71 windows) stage 2 overfitted after 32 steps; with 16 (680
-  # windows) the double prong's stage 1 was still improving 1 % per epoch after 22 epochs
-  # (17 minutes), too slow for every network to converge within the study's 170 minutes.
-  - "dataset.split.fractions={train:0.24,val:0.1,test:0.66}"
+  # 4 training segments, 3 validation segments (81 windows), 23 test segments (115 windows).
+  # Chosen by three tries of the double prong: with 3 training segments (71 windows) stage 1
+  # stopped improving after 319 steps; with 7 (252 windows) it was still improving 2 % per
+  # epoch after 17 epochs (544 steps, 14 minutes), with 16 (680 windows) 1 % after 22: networks
+  # trained until they stop improving on those would not fit the study's 170 minutes.
+  - "dataset.split.fractions={train:0.12,val:0.1,test:0.78}"
   - dataset.val.stride=3           # about 80 validation windows, every one each epoch
 extra_generate: []
 train:
