@@ -257,12 +257,12 @@ def evaluate_baseline(
             f"extrap_start must satisfy 1 <= extrap_start < {ds.sequence_length} (the dataset's "
             f"sequence length), got {extrap_start}"
         )
-    manifest = ds.manifest
+    manifest, length = ds.manifest, ds.sequence_length  # a Subset has neither
     if limit is not None and len(ds) > limit:
         ds = torch.utils.data.Subset(ds, range(int(limit)))
     grid, options = options_from_manifest(manifest)
     fn = BASELINES[name]
-    metrics = metric_set(ds.sequence_length - extrap_start, record_windows=True)
+    metrics = metric_set(length - extrap_start, record_windows=True)
     loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
     segments: list[str] = []
     starts: list[int] = []

@@ -40,9 +40,10 @@ unchanged and no temporary file left; the same command again, once there is spac
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -674,10 +675,10 @@ def build_report(
     from dpocc.shards import ShardDataset
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     results = load_results(runs, baselines=baselines)
     if not results:
         raise ConfigError("nothing to report: give run directories and/or --baselines")
+    out.mkdir(parents=True, exist_ok=True)
     networks = [r for r in results if not r["baseline"]]
     md = table1(results, out)
     md2 = table2(results, out)
@@ -784,13 +785,34 @@ def main(argv: list[str] | None = None) -> None:
     if args.sweep is not None:
         if args.runs or args.baselines:
             p.error("--sweep takes the multirun directory alone (no runs, no --baselines)")
-        with one_line_errors("dpocc.report"), storage_errors(args.out):
+        with one_line_errors("dpocc.report"), storage_errors(args.out), _no_empty_out(args.out):
             _sweep_main(args)
         return
     if not args.runs and not args.baselines:
         p.error("give evaluated run directories and/or --baselines DIR ...")
-    with one_line_errors("dpocc.report"), storage_errors(args.out):
+    with one_line_errors("dpocc.report"), storage_errors(args.out), _no_empty_out(args.out):
         _main(args)
+
+
+@contextlib.contextmanager
+def _no_empty_out(out: Path) -> Iterator[None]:
+    """On any failure inside, remove the empty folders under ``out`` that this command made,
+    and ``out`` itself when it did not exist before and is left empty; files are kept."""
+    existed = out.exists()
+    before = {p for p in out.rglob("*") if p.is_dir()} if existed else set()
+    try:
+        yield
+    except BaseException:
+        if out.is_dir():
+            made = sorted(
+                (p for p in out.rglob("*") if p.is_dir() and p not in before),
+                key=lambda p: len(p.parts),
+                reverse=True,
+            )
+            for folder in [*made, *([] if existed else [out])]:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()  # only an empty folder goes
+        raise
 
 
 def _sweep_main(args: argparse.Namespace) -> None:

@@ -27,8 +27,9 @@ per-window values are ``<run>/test_windows.npz`` (its own test after training) o
 ``<run>/eval/test_windows.npz`` (``python -m dpocc.evaluate``); a job without them has no Δ,
 as the footnote under the table says. ``sweep.csv`` has the same numbers, unscaled.
 
-A job without a finished run is listed on the console and left out. Each file is written whole
-or not at all (:mod:`dpocc.atomic`; a full or read-only disk is one line naming it).
+A job without a finished run is listed on the console and left out. ``python -m dpocc.report
+--sweep`` that fails leaves no empty folder it made under ``--out``. Each file is written whole or
+not at all (:mod:`dpocc.atomic`; a full or read-only disk is one line naming it).
 """
 
 from __future__ import annotations
@@ -205,7 +206,6 @@ def sweep_report(
     from dpocc.viz import DISPLAY_NAMES
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     finished, unfinished = find_jobs(sweep_dir)
     for job in unfinished:
         print(f"left out (no finished run): {job}")
@@ -223,6 +223,7 @@ def sweep_report(
             }
         )
         rows[-1]["test"], rows[-1]["windows"] = _test_results(run, summary)
+    out.mkdir(parents=True, exist_ok=True)
     keys = varying_keys([r["description"] for r in rows])
     base_rows = _baselines([Path(r["run_dir"]) for r in rows], out, baselines)
     comparison = _compare(rows, base_rows, out)

@@ -170,6 +170,39 @@ def test_report_sweep_without_a_finished_job_is_one_line(tmp_path):
         f"dpocc.report: error: --sweep {tmp_path}: no finished job (a job directory with "
         "metrics.json, or <job>/<stage>/metrics.json)"
     ]
+    assert not (tmp_path / "r").exists()  # the failed report leaves no empty folder behind
+
+
+VAL_LIMITED = [*(o for o in JOB if not o.startswith("stages=")), "stage=recursive"]
+
+
+def test_report_sweep_of_jobs_with_a_val_limit(toy_dataset, tmp_path):
+    """A sweep setting data.val_limit (as the demo and paper experiments do) once crashed the
+    report ('Subset' object has no attribute 'sequence_length') while scoring the baselines on
+    the limited validation windows, leaving an empty output folder."""
+    sweep_dir = tmp_path / "multirun"
+    args = ["-m", *VAL_LIMITED, "data.val_limit=2", "loss.alpha=1", f"data.root={toy_dataset}"]
+    res = _run("dpocc.train", [*args, f"hydra.sweep.dir={sweep_dir}"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = tmp_path / "report"
+    res = _run("dpocc.report", ["--sweep", str(sweep_dir), "--out", str(out)], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [r["model"] for r in rows] == [
+        "PredNet",
+        "persistence",
+        "ego_persistence",
+        "vacuous",
+        "constant_velocity",
+    ]
+    # the baselines' validation on the jobs' 2 windows, their test on every test window
+    val = evaluate_baseline("vacuous", toy_dataset, tmp_path / "v", split="val", limit=2)
+    whole = evaluate_baseline("vacuous", toy_dataset, tmp_path / "w", split="val")
+    test = evaluate_baseline("vacuous", toy_dataset, tmp_path / "t")
+    assert val["mse"]["count"] == [2] * 3 and whole["mse"]["count"][0] > 2
+    assert float(rows[3]["val_mse"]) == pytest.approx(val["mse"]["mean"])
+    assert float(rows[3]["val_mse"]) != pytest.approx(whole["mse"]["mean"])
+    assert float(rows[3]["test_mse"]) == pytest.approx(test["mse"]["mean"])
 
 
 def _metric(mean: float) -> dict:
