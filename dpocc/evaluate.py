@@ -14,6 +14,13 @@ error. Beside each ``<split>_metrics.json`` goes ``<split>_windows.npz``: every 
 every metric at every predicted step, with the window's segment and first frame
 (:mod:`dpocc.paired`), from which ``python -m dpocc.report`` computes paired differences.
 
+Each result records its ``dataset`` (:func:`dpocc.identity.dataset_identity`: the dataset's
+root, its manifest's ``config_hash`` and its grid), in the JSON and in the meta of the
+``.npz``. ``--out DIR`` puts a run's results into ``DIR`` instead of ``RUN_DIR/eval``. A result
+directory whose ``<split>_metrics.json`` records another dataset is refused before anything is
+evaluated (one line naming both datasets): evaluate on another dataset with ``--out`` of its
+own. The same dataset again replaces the results.
+
 Each result also carries its ``cost`` (:mod:`dpocc.cost`): the parameters, the FLOPs of one
 forward pass of one window, and the windows per second of the forward pass alone over the scored
 windows, with the machine (CPU model or CUDA device), its thread count and torch's version.
@@ -36,7 +43,7 @@ import hydra
 import lightning as L
 from omegaconf import OmegaConf
 
-from dpocc import paired, rundir
+from dpocc import identity, paired, rundir
 from dpocc.atomic import atomic_write, storage_errors, write_text
 from dpocc.cost import CostMeter, ForwardTimer, cost_record, count_flops
 from dpocc.errors import ConfigError, one_line_errors
@@ -118,6 +125,7 @@ def evaluate_run(
     accelerator: str = "auto",
     step_seconds: float = 0.1,
     precision: str | None = None,
+    out_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Evaluate one run; write and return its results.
 
@@ -132,13 +140,19 @@ def evaluate_run(
         step_seconds: time between frames (10 Hz: 0.1 s), for the CSV's time column.
         precision: Lightning precision of the evaluation, e.g. ``32-true``; None: the run's
             ``trainer.precision`` on an accelerator, ``32-true`` on the CPU.
+        out_dir: where the results go; defaults to ``RUN_DIR/eval``.
 
     Returns:
-        ``{"run_dir", "checkpoint", "model", "parameters", "split", "extrap_start", "cost",
-        metric: {...}}`` with ``cost`` as :func:`dpocc.cost.cost_record` and, per metric,
-        ``mean``, ``se``, ``per_step``, ``per_step_se``, ``count``. Written to
-        ``RUN_DIR/eval/<split>_metrics.json`` and ``.csv``, and each window's values at each
-        step to ``<split>_windows.npz`` (:mod:`dpocc.paired`).
+        ``{"run_dir", "checkpoint", "model", "parameters", "split", "extrap_start", "dataset",
+        "cost", metric: {...}}`` with ``dataset`` as :func:`dpocc.identity.dataset_identity`,
+        ``cost`` as :func:`dpocc.cost.cost_record` and, per metric, ``mean``, ``se``,
+        ``per_step``, ``per_step_se``, ``count``. Written to ``<out_dir>/<split>_metrics.json``
+        and ``.csv``, and each window's values at each step to ``<split>_windows.npz``
+        (:mod:`dpocc.paired`, its meta with the same ``dataset``).
+
+    Raises:
+        ConfigError: before anything is evaluated, when ``<out_dir>/<split>_metrics.json``
+            holds results of another dataset (:func:`dpocc.identity.refuse_other_dataset`).
     """
     run_dir = Path(run_dir)
     cfg_path = run_dir / rundir.CONFIG
@@ -149,6 +163,9 @@ def evaluate_run(
     if split not in ("test", "val"):
         raise ConfigError(f"split must be 'test' or 'val', got {split!r}")
     cfg = OmegaConf.load(cfg_path)
+    out = Path(out_dir) if out_dir is not None else run_dir / rundir.EVAL
+    dataset = identity.dataset_identity(data_root if data_root is not None else cfg.data.root)
+    identity.refuse_other_dataset(out / f"{split}_metrics.json", dataset)
     ckpt = find_checkpoint(run_dir, checkpoint)
     module = load_forecaster(ckpt)
     module.configure_evaluation(extrap_start)
@@ -190,13 +207,13 @@ def evaluate_run(
         "split": split,
         "extrap_start": extrap_start,
         "step_seconds": step_seconds,
+        "dataset": dataset,
         "cost": meter.record(module),
         **metrics,
     }
-    out = run_dir / rundir.EVAL
     with storage_errors(out):
-        out.mkdir(exist_ok=True)
-    meta = {k: results[k] for k in ("model", "split", "extrap_start", "checkpoint")}
+        out.mkdir(parents=True, exist_ok=True)
+    meta = {k: results[k] for k in ("model", "split", "extrap_start", "checkpoint", "dataset")}
     # the windows first: a stop before the JSON leaves them unlike it, which the report refuses
     write_windows(
         paired.windows_path(out, split), ids.segments, ids.starts, module.test_metrics, meta
@@ -232,12 +249,17 @@ def evaluate_baseline(
         batch_size: windows per batch (does not change the results).
         step_seconds: time between frames (10 Hz: 0.1 s), for the CSV's time column.
 
+    Raises:
+        ConfigError: before anything is scored, when ``<out_dir>/<split>_metrics.json`` holds
+            results of another dataset (:func:`dpocc.identity.refuse_other_dataset`).
+
     Returns:
         The same keys as :func:`evaluate_run`: ``run_dir`` (``out_dir``), ``checkpoint`` (None),
         ``model`` (``name``), ``parameters`` (0), ``split``, ``extrap_start``, ``step_seconds``,
-        ``cost`` (:func:`dpocc.cost.cost_record`: FLOPs as the counter sees them, 0 for the
-        baselines of :data:`dpocc.baselines.BASELINES`, which run NumPy or copies; windows per
-        second of the baseline's function on the CPU) and one entry per metric.
+        ``dataset`` (:func:`dpocc.identity.dataset_identity`), ``cost``
+        (:func:`dpocc.cost.cost_record`: FLOPs as the counter sees them, 0 for the baselines of
+        :data:`dpocc.baselines.BASELINES`, which run NumPy or copies; windows per second of the
+        baseline's function on the CPU) and one entry per metric.
     """
     import torch
     from torch.utils.data import DataLoader
@@ -258,6 +280,9 @@ def evaluate_baseline(
             f"sequence length), got {extrap_start}"
         )
     manifest, length = ds.manifest, ds.sequence_length  # a Subset has neither
+    out = Path(out_dir)
+    dataset = identity.dataset_identity(data_root, manifest)
+    identity.refuse_other_dataset(out / f"{split}_metrics.json", dataset)
     if limit is not None and len(ds) > limit:
         ds = torch.utils.data.Subset(ds, range(int(limit)))
     grid, options = options_from_manifest(manifest)
@@ -284,7 +309,6 @@ def evaluate_baseline(
             s = slice(extrap_start, None)
             score_batch(batch["masses"][:, s], batch["mask"][:, s], pred, metrics)
     res = metric_results(metrics)
-    out = Path(out_dir)
     results = {
         "run_dir": str(out),
         "checkpoint": None,
@@ -293,12 +317,13 @@ def evaluate_baseline(
         "split": split,
         "extrap_start": extrap_start,
         "step_seconds": step_seconds,
+        "dataset": dataset,
         "cost": cost_record(0, flops or 0, timer.seconds, timer.windows, "cpu", batch_size),
         **res,
     }
     with storage_errors(out):
         out.mkdir(parents=True, exist_ok=True)
-    meta = {k: results[k] for k in ("model", "split", "extrap_start")}
+    meta = {k: results[k] for k in ("model", "split", "extrap_start", "dataset")}
     write_windows(paired.windows_path(out, split), segments, starts, metrics, meta)
     write_text(out / f"{split}_metrics.json", json.dumps(results, indent=2))
     _write_csv(out / f"{split}_metrics.csv", res, step_seconds)
@@ -324,7 +349,12 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="score this baseline instead of runs (needs --data and --out)",
     )
-    p.add_argument("--out", type=Path, default=None, help="result directory of --baseline")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="result directory (required with --baseline; a run's default: RUN_DIR/eval)",
+    )
     p.add_argument("--checkpoint", default="best", help="best, last or a .ckpt path")
     p.add_argument("--split", default="test", choices=["test", "val"])
     p.add_argument(
@@ -367,10 +397,11 @@ def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         return
     if not args.runs:
         p.error("give training run directories, or --baseline NAME --data DATASET --out DIR")
-    if args.out is not None:
-        p.error("--out is for --baseline; a run's results go to RUN_DIR/eval/")
+    if args.out is not None and len(args.runs) > 1:
+        p.error("--out takes one run directory (each run's default: RUN_DIR/eval/)")
     extrap = None if args.extrap_start < 0 else args.extrap_start
     for run in args.runs:
+        out = args.out if args.out is not None else run / rundir.EVAL
         res = evaluate_run(
             run,
             checkpoint=args.checkpoint,
@@ -379,8 +410,9 @@ def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
             extrap_start=extrap,
             batch_size=args.batch_size,
             accelerator=args.accelerator,
+            out_dir=out,
         )
-        print(f"{run}: {res['model']}  {_summary(res)}  -> {run / 'eval'}")
+        print(f"{run}: {res['model']}  {_summary(res)}  -> {out}")
 
 
 if __name__ == "__main__":

@@ -55,7 +55,7 @@ import matplotlib.ticker
 import numpy as np
 import torch
 
-from dpocc import paired, rundir
+from dpocc import identity, paired, rundir
 from dpocc.atomic import atomic_write, save_figure, storage_errors, write_text
 from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
@@ -128,14 +128,25 @@ def load_results(
     gains ``windows``, its per-window values (:class:`dpocc.paired.WindowValues`, from
     ``<split>_windows.npz`` beside its JSON, checked against it) or None for results written
     without them, and ``group``, its configuration (:func:`dpocc.paired.config_key`: runs that
-    differ only in their seed share one).
+    differ only in their seed share one). A network's results in a directory of their own
+    (``python -m dpocc.evaluate RUN --out DIR``) are those of the run they name.
+
+    Each result's ``dataset`` is the identity it records (:mod:`dpocc.identity`), or None for
+    results written before dpocc recorded it (accepted; a warning names them).
+
+    Raises:
+        ConfigError: rows scored on different datasets or on different windows
+            (:func:`dpocc.identity.check_one_dataset`), in one line naming two of them.
     """
     results = []
     for run, is_baseline in [*((r, False) for r in runs), *((b, True) for b in baselines)]:
         path = _result_path(Path(run), split, is_baseline)
         res = json.loads(path.read_text())
-        res["run_dir"] = str(run)
+        res["run_dir"] = _run_of(Path(run), res)
         res["windows"] = _windows_of(path, split, res)
+        res["dataset"] = identity.identity_of(res) or identity.identity_of(
+            res["windows"].meta if res["windows"] is not None else None
+        )
         res["baseline"] = res.get("model") in BASELINES and not res.get("checkpoint")
         if is_baseline and not res["baseline"]:
             raise ConfigError(
@@ -162,7 +173,19 @@ def load_results(
             return (1, base_rank[r["model"]], r["label"])
         return (0, rank.get(r["model"], len(ORDER)), r["label"])
 
-    return sorted(results, key=key)
+    results = sorted(results, key=key)
+    identity.check_one_dataset(results)
+    return results
+
+
+def _run_of(directory: Path, res: dict[str, Any]) -> str:
+    """The training run of a result in ``directory``: ``directory`` itself, or, for a network's
+    results evaluated into a directory of their own (no ``config.yaml`` there), the run its
+    ``run_dir`` names where that holds one."""
+    named = res.get("run_dir")
+    if (directory / rundir.CONFIG).is_file() or not res.get("checkpoint") or not named:
+        return str(directory)
+    return str(named) if (Path(named) / rundir.CONFIG).is_file() else str(directory)
 
 
 def _windows_of(path: Path, split: str, res: dict[str, Any]) -> paired.WindowValues | None:
@@ -659,8 +682,9 @@ def build_report(
         out_dir: output directory.
         sequences: test windows drawn in Figure 3.
         gif_sequence: test window of the GIF (default: the first of ``sequences``).
-        data_root: dataset of the Figure 3 windows (default: the first network run's
-            ``data.root``; needed when there are only baselines).
+        data_root: dataset of the Figure 3 windows (default: the dataset the results were
+            scored on, else the first network run's ``data.root``; needed when there are only
+            baselines written before results recorded their dataset).
         baselines: baseline result directories (``python -m dpocc.evaluate --baseline``).
 
     Returns:
@@ -710,9 +734,15 @@ def build_report(
                 f"{r['run_dir']}: the baseline was scored with extrap_start {r['extrap_start']}, "
                 f"the report uses {extrap}; score it again with --extrap-start {extrap}"
             )
-    if data_root is None and not networks:
+    roots = [r["dataset"]["root"] for r in results if r["dataset"] is not None]
+    scored_on = next((root for root in roots if Path(root).is_dir()), None)
+    if data_root is None and not networks and scored_on is None:
         raise ConfigError("a report of baselines only needs --data-root (the dataset they scored)")
-    root = data_root or OmegaConf.load(Path(networks[0]["run_dir"]) / rundir.CONFIG).data.root
+    root = (
+        data_root
+        or scored_on
+        or OmegaConf.load(Path(networks[0]["run_dir"]) / rundir.CONFIG).data.root
+    )
     ds = ShardDataset(root, split="test")
     written = {
         "table": str(out / "table1.md"),

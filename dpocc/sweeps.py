@@ -27,9 +27,13 @@ per-window values are ``<run>/test_windows.npz`` (its own test after training) o
 ``<run>/eval/test_windows.npz`` (``python -m dpocc.evaluate``); a job without them has no Δ,
 as the footnote under the table says. ``sweep.csv`` has the same numbers, unscaled.
 
-A job without a finished run is listed on the console and left out. ``python -m dpocc.report
---sweep`` that fails leaves no empty folder it made under ``--out``. Each file is written whole or
-not at all (:mod:`dpocc.atomic`; a full or read-only disk is one line naming it).
+Jobs and baselines scored on different datasets (another ``config_hash`` or grid) or on different
+test windows are refused in one line naming two of them and their datasets
+(:func:`dpocc.identity.check_one_dataset`); results that do not record their dataset (written
+before dpocc did) are accepted, a warning names them. A job without a finished run is listed on
+the console and left out. ``python -m dpocc.report --sweep`` that fails leaves no empty folder
+it made under ``--out``. Each file is written whole or not at all (:mod:`dpocc.atomic`; a full or
+read-only disk is one line naming it).
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ import matplotlib.pyplot as plt
 from matplotlib.ticker import NullFormatter, ScalarFormatter
 from omegaconf import OmegaConf
 
-from dpocc import paired, rundir
+from dpocc import identity, paired, rundir
 from dpocc.atomic import atomic_write, save_figure, write_text
 from dpocc.cost import (
     COST_CSV_HEAD,
@@ -112,11 +116,12 @@ def _test_results(
     run: Path, summary: dict[str, Any]
 ) -> tuple[dict[str, Any] | None, paired.WindowValues | None]:
     """The job's test results and their per-window values (None where not kept): the
-    run's own test (``metrics.json``, windows in ``<run>/test_windows.npz``, its ``cost`` beside
-    ``test``), else ``python -m dpocc.evaluate``'s (``eval/test_metrics.json``,
-    ``eval/test_windows.npz``). The results carry their ``cost`` where it was measured."""
+    run's own test (``metrics.json``, windows in ``<run>/test_windows.npz``, its ``cost`` and
+    ``dataset`` beside ``test``), else ``python -m dpocc.evaluate``'s (``eval/test_metrics.json``,
+    ``eval/test_windows.npz``). The results carry their ``cost`` where it was measured and their
+    ``dataset`` where it was recorded (:mod:`dpocc.identity`)."""
     if summary.get("test"):
-        test = {**summary["test"], "cost": summary.get("cost")}
+        test = {**summary["test"], "cost": summary.get("cost"), "dataset": summary.get("dataset")}
         return test, _windows(paired.windows_path(run), summary["test"], run)
     evaluated = rundir.eval_metrics(run, "test")
     if not evaluated.is_file():
@@ -223,6 +228,7 @@ def sweep_report(
             }
         )
         rows[-1]["test"], rows[-1]["windows"] = _test_results(run, summary)
+    identity.check_one_dataset([_checked(r) for r in rows])
     out.mkdir(parents=True, exist_ok=True)
     keys = varying_keys([r["description"] for r in rows])
     base_rows = _baselines([Path(r["run_dir"]) for r in rows], out, baselines)
@@ -299,11 +305,23 @@ def sweep_report(
     }
 
 
+def _checked(row: dict[str, Any]) -> dict[str, Any]:
+    """A job's ``label``, test ``dataset`` and ``windows``, for
+    :func:`dpocc.identity.check_one_dataset`."""
+    windows = row["windows"]
+    found = identity.identity_of(row["test"]) or identity.identity_of(
+        windows.meta if windows is not None else None
+    )
+    return {"label": f"job {row['job']}", "dataset": found, "windows": windows}
+
+
 def _compare(
     rows: list[dict[str, Any]], base_rows: list[dict[str, Any]], out: Path
 ) -> paired.Comparison:
     """The paired test differences of the jobs and baselines (:func:`dpocc.paired.compare`):
-    a job is named ``job N``, its configuration its overrides without the seed."""
+    a job is named ``job N``, its configuration its overrides without the seed. Jobs and
+    baselines scored on different datasets or windows are refused
+    (:func:`dpocc.identity.check_one_dataset`)."""
     from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 
     table = []
@@ -318,6 +336,7 @@ def _compare(
                 "baseline": False,
                 "group": paired.config_key(d.name, d.stage, d.overrides),
                 "windows": r["windows"],
+                "dataset": _checked(r)["dataset"],
             }
         )
     for b in base_rows:
@@ -330,8 +349,10 @@ def _compare(
                 "baseline": True,
                 "group": ("baseline", b["name"]),
                 "windows": _windows(path, b["test"], path) if path.is_file() else None,
+                "dataset": identity.identity_of(b["test"]),
             }
         )
+    identity.check_one_dataset(table, warn=False)
     return paired.compare(table, [m for m, _, _ in SWEEP_METRICS])
 
 

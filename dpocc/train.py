@@ -52,6 +52,7 @@ from dpocc.data import OccupancyDataModule
 from dpocc.errors import ConfigError, one_line_errors
 from dpocc.forecaster import OccupancyForecaster
 from dpocc.guards import FiniteWeightsGuard
+from dpocc.identity import dataset_identity
 from dpocc.labels import override_values
 from dpocc.metrics import METRIC_NAMES
 from dpocc.precision import resolve_precision
@@ -585,6 +586,7 @@ def _train(
         "stopped_by": _stopped_by(trainer),
         "best_checkpoint": best,
         "last_checkpoint": last,
+        "dataset": dataset_identity(cfg.data.root),
         **module.results,
     }
     if meter is not None and meter.record(module) is not None:
@@ -596,7 +598,7 @@ def _train(
             from dpocc.paired import windows_path
 
             meta = {"model": summary["model"], "split": "test", "checkpoint": best}
-            meta["extrap_start"] = summary["extrap_start"]
+            meta.update(extrap_start=summary["extrap_start"], dataset=summary["dataset"])
             write_windows(
                 windows_path(run_dir), windows.segments, windows.starts, module.test_metrics, meta
             )

@@ -11,12 +11,14 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 from test_train import SMALL, compose_train
+from toydata import make_toy_dataset
 
 from dpocc import evidential, paired
 from dpocc.cost import count_flops, cpu_name
 from dpocc.evaluate import evaluate_baseline, evaluate_run
 from dpocc.evaluate import main as evaluate_main
 from dpocc.forecaster import OccupancyForecaster
+from dpocc.identity import dataset_identity, describe
 from dpocc.metrics import METRIC_NAMES
 from dpocc.pipeline import Pipeline
 from dpocc.report import (
@@ -281,6 +283,126 @@ def test_missing_evaluation_is_a_clear_error(tmp_path):
         load_results([tmp_path])
 
 
+def _one_line_error(capsys, main, argv: list[str]) -> str:
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_results_record_their_dataset_and_another_dataset_keeps_its_own(
+    trained_runs, toy_dataset, tmp_path, capsys
+):
+    """``evaluate RUN --data-root OTHER`` once replaced ``RUN/eval/test_metrics.json`` by
+    results on another dataset that did not say so, and the report put them beside baselines
+    scored on the first: every result now records its dataset, and neither happens."""
+    run = trained_runs["prednet"]
+    other = make_toy_dataset(tmp_path / "other", seed=1)  # the same windows, other data
+    ours, theirs = dataset_identity(toy_dataset), dataset_identity(other)
+    assert ours["config_hash"] != theirs["config_hash"]
+    assert ours == {
+        "root": str(toy_dataset.absolute()),
+        "config_hash": json.loads((toy_dataset / "manifest.json").read_text())["config_hash"],
+        "grid": {"height": 16, "width": 16, "resolution": 1 / 3},
+    }
+    # every result written records it: the run's own test, evaluations and baselines
+    assert json.loads((run / "metrics.json").read_text())["dataset"] == ours
+    assert paired.load_windows(run / "test_windows.npz").meta["dataset"] == ours
+    evaluate_main([str(run), "--accelerator", "cpu"])
+    kept = (run / "eval" / "test_metrics.json").read_bytes()
+    assert json.loads(kept)["dataset"] == ours
+    assert paired.load_windows(run / "eval" / "test_windows.npz").meta["dataset"] == ours
+    capsys.readouterr()
+    # another dataset into the same directory: refused before evaluating, the result kept
+    line = _one_line_error(
+        capsys, evaluate_main, [str(run), "--data-root", str(other), "--accelerator", "cpu"]
+    )
+    assert line == (
+        f"dpocc.evaluate: error: {run / 'eval' / 'test_metrics.json'} holds results on another "
+        f"dataset, {describe(ours)}; this evaluation is on {describe(theirs)}; pass "
+        "--out <another dir> to keep both"
+    )
+    assert (run / "eval" / "test_metrics.json").read_bytes() == kept
+    # --out keeps both
+    out = tmp_path / "on_other"
+    evaluate_main([str(run), "--data-root", str(other), "--out", str(out), "--accelerator", "cpu"])
+    assert json.loads((out / "test_metrics.json").read_text())["dataset"] == theirs
+    assert f"-> {out}" in capsys.readouterr().out
+    # the same dataset again replaces the result
+    evaluate_run(run, accelerator="cpu", out_dir=out, data_root=str(other))
+    assert json.loads((out / "test_metrics.json").read_text())["cost"] != json.loads(kept)["cost"]
+    with pytest.raises(SystemExit):
+        evaluate_main([str(run), str(run), "--out", str(tmp_path / "both")])
+    assert "--out takes one run directory" in capsys.readouterr().err
+    # baselines alike
+    base = tmp_path / "persistence"
+    evaluate_baseline("persistence", other, base)
+    assert json.loads((base / "test_metrics.json").read_text())["dataset"] == theirs
+    assert paired.load_windows(base / "test_windows.npz").meta["dataset"] == theirs
+    argv = ["--baseline", "persistence", "--data", str(toy_dataset), "--out", str(base)]
+    line = _one_line_error(capsys, evaluate_main, argv)
+    assert line.startswith(f"dpocc.evaluate: error: {base / 'test_metrics.json'} holds results ")
+    assert describe(theirs) in line and "pass --out <another dir>" in line
+    # the report refuses the network on one dataset beside the baseline of the other
+    report = tmp_path / "report"
+    line = _one_line_error(
+        capsys, report_main, [str(run), "--baselines", str(base), "--out", str(report)]
+    )
+    assert line == (
+        f"dpocc.report: error: PredNet, stage 2 and Persistence were scored on different "
+        f"datasets: PredNet, stage 2 on {describe(ours)}, Persistence on {describe(theirs)}; "
+        "report each dataset's results in a table of its own"
+    )
+    assert not report.exists()  # a failed report leaves no empty folder
+    # the network's results on the other dataset, in a directory of their own, go with it
+    rows = load_results([out], baselines=[base])
+    assert [(r["label"], r["run_dir"]) for r in rows] == [
+        ("PredNet, stage 2", str(run)),
+        ("Persistence", str(base)),
+    ]
+
+
+def test_report_refuses_rows_on_different_windows_and_warns_of_unknown_datasets(
+    toy_dataset, tmp_path, capsys
+):
+    full, part = tmp_path / "full", tmp_path / "part"
+    evaluate_baseline("persistence", toy_dataset, full)
+    evaluate_baseline("vacuous", toy_dataset, part, limit=2)  # the first 2 test windows
+    n = len(ShardDataset(toy_dataset, "test"))
+    assert n > 2
+    with pytest.raises(ValueError) as err:
+        load_results([], baselines=[full, part])
+    ds = describe(json.loads((full / "test_metrics.json").read_text())["dataset"])
+    assert str(err.value).startswith(
+        f"Persistence and Vacuous were scored on different windows ({n} and 2; "
+    )
+    assert str(err.value).endswith(
+        f"Persistence on {ds}, Vacuous on {ds}; score both on the same dataset and split"
+    )
+    # results without a dataset (written before dpocc recorded it) are accepted, with a warning
+    old = _fake_run(tmp_path, "PredNet", 1_232_158, 3.5)
+    capsys.readouterr()
+    rows = load_results([old], baselines=[full])
+    assert [r["dataset"] is None for r in rows] == [True, False]
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "dpocc.report: warning: PredNet: the dataset of these results is unknown (written "
+        "before dpocc recorded it) and was not checked; evaluate them again to record it"
+    ]
+    # a report of such baselines alone needs the dataset named; one that records it does not
+    written = build_report([], tmp_path / "r1", baselines=[full])
+    assert written["rows"] == ["Persistence"] and Path(written["figure3"][0]).is_file()
+    res = json.loads((full / "test_metrics.json").read_text())
+    del res["dataset"]
+    (full / "test_metrics.json").write_text(json.dumps(res))
+    (full / "test_windows.npz").unlink()
+    with pytest.raises(ValueError, match="needs --data-root"):
+        build_report([], tmp_path / "r2", baselines=[full])
+    written = build_report([], tmp_path / "r2", baselines=[full], data_root=str(toy_dataset))
+    assert written["rows"] == ["Persistence"]
+
+
 @pytest.mark.slow  # the report with baselines below covers the default suite
 def test_full_report_from_trained_runs(trained_runs, tmp_path):
     for run in trained_runs.values():
@@ -332,10 +454,8 @@ def test_full_report_with_baselines(trained_runs, toy_dataset, tmp_path):
         "Constant velocity",
     ]
     assert Path(written["figure3"][0]).stat().st_size > 10_000
-    # Only baselines: the dataset must be named.
-    with pytest.raises(ValueError, match="needs --data-root"):
-        build_report([], tmp_path / "r3", baselines=bases)
-    only = build_report([], tmp_path / "r3", baselines=bases, data_root=str(toy_dataset))
+    # Only baselines: the dataset they recorded (see below for those that record none)
+    only = build_report([], tmp_path / "r3", baselines=bases)
     assert only["rows"] == ["Persistence", "Ego persistence", "Vacuous", "Constant velocity"]
 
 

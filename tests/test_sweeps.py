@@ -294,6 +294,34 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
     _paired_jobs(sweep_dir, out, tmp_path)
 
 
+def test_report_sweep_refuses_jobs_on_different_datasets(toy_dataset, tmp_path):
+    from toydata import make_toy_dataset
+
+    from dpocc.errors import ConfigError
+    from dpocc.identity import dataset_identity, describe
+    from dpocc.sweeps import sweep_report
+
+    other = make_toy_dataset(tmp_path / "other", seed=1)
+    sweep_dir = tmp_path / "multirun"
+    for num, (alpha, data) in enumerate((("1", toy_dataset), ("10", other))):
+        run = _fake_job(sweep_dir, num, alpha, toy_dataset, 0.01) / "recursive"
+        summary = json.loads((run / "metrics.json").read_text())
+        summary["dataset"] = dataset_identity(data)  # job 1 tested on the other dataset
+        (run / "metrics.json").write_text(json.dumps(summary))
+    out = tmp_path / "report"
+    with pytest.raises(ConfigError) as err:
+        sweep_report(sweep_dir, out)
+    ours, theirs = describe(dataset_identity(toy_dataset)), describe(dataset_identity(other))
+    assert str(err.value) == (
+        f"job 0 and job 1 were scored on different datasets: job 0 on {ours}, job 1 on "
+        f"{theirs}; report each dataset's results in a table of its own"
+    )
+    assert not out.exists()  # refused before anything was scored or written
+    res = _run("dpocc.report", ["--sweep", str(sweep_dir), "--out", str(out)], tmp_path)
+    assert res.returncode == 1 and not out.exists()
+    assert res.stderr.strip().splitlines() == [f"dpocc.report: error: {err.value}"]
+
+
 def _paired_jobs(sweep_dir: Path, out: Path, tmp_path: Path) -> None:
     """Jobs 0 and 1 given per-window test values (0.9 and 0.8 times persistence's), as their
     own test after training leaves them: job 1's Δ to job 0, the reference, is paired."""
