@@ -79,6 +79,7 @@ __all__ = [
     "train",
     "train_stages",
     "validate_config",
+    "validate_sweep",
 ]
 
 _IMPORTED_NS = time.time_ns()  # before Hydra creates the run directory (see StartGuard)
@@ -708,12 +709,69 @@ def objective_value(summary: dict[str, Any], objective: str = DEFAULT_OBJECTIVE)
     return summary.get("val", {}).get(_objective_metric(objective), {}).get("mean")
 
 
+def validate_sweep() -> None:
+    """In job 0 of a multirun of Hydra's basic sweeper and launcher (one job after the other),
+    before it starts: compose the config of every job of the sweep and :func:`validate_config`
+    it (each stage's of a job with ``stages``), so that a bad value of a later job stops the
+    sweep before any job trains.
+
+    The jobs are those the sweeper made: its ``params`` and the command line's overrides as
+    ``<hydra.sweep.dir>/multirun.yaml`` records them, split into jobs by
+    :meth:`BasicSweeper.split_arguments`. Nothing is loaded beyond what :func:`validate_config`
+    reads (each dataset's manifest, each network built once to read its downsampling). Outside
+    job 0, under another sweeper or launcher (the SLURM launcher starts the jobs side by side,
+    each checking its own config), or without that file, nothing is checked.
+
+    Raises:
+        ConfigError, ShardError: ``job <n> (<its swept overrides>)[, stage <name>]: <the
+            error>; no job was started``.
+    """
+    from hydra import compose
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    hc = HydraConfig.get()
+    basic = str(hc.sweeper.get("_target_", "")).endswith(".BasicSweeper") and str(
+        hc.launcher.get("_target_", "")
+    ).endswith(".BasicLauncher")
+    if hc.job.num != 0 or not basic:
+        return
+    saved = Path(str(hc.sweep.dir)) / "multirun.yaml"
+    if not saved.is_file():
+        return
+    sweep = OmegaConf.load(saved).hydra
+    params = sweep.sweeper.get("params") or {}
+    args = [*(f"{k}={v}" for k, v in params.items()), *sweep.overrides.task]
+    parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+    parsed = parser.parse_overrides(args)
+    jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+    swept = {_override_key(o.get_key_element()) for o in parsed if o.is_sweep_override()}
+    for num, overrides in enumerate(jobs):
+        shown = [o for o in overrides if _override_key(o) in swept] or list(overrides)
+        cfg = compose("train", overrides=list(overrides))
+        stages = [str(s) for s in cfg.stages] if cfg.get("stages") else []
+        base = [o for o in overrides if _override_key(o) not in _STAGE_KEYS]
+        configs = [
+            (f", stage {s}", compose("train", [*base, f"stage={s}", "stages=null"])) for s in stages
+        ]
+        for stage, job_cfg in configs or [("", cfg)]:
+            try:
+                validate_config(job_cfg)
+            except (ConfigError, ShardError) as err:
+                raise type(err)(
+                    f"job {num} ({','.join(shown)}){stage}: {err}; no job was started"
+                ) from None
+
+
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="train")
 def main(cfg: DictConfig) -> float | None:
     """Hydra entry point; returns the validation metric that ``objective`` names (for
-    sweepers: ``hydra/sweeper=optuna`` minimises it)."""
+    sweepers: ``hydra/sweeper=optuna`` minimises it). Job 0 of a multirun first checks the
+    config of every job (:func:`validate_sweep`)."""
     job = None
     if _is_multirun():
+        with one_line_errors("dpocc.train"):
+            validate_sweep()
         job = f"job {HydraConfig.get().job.num} ({HydraConfig.get().job.override_dirname})"
     with one_line_errors("dpocc.train", job):
         try:

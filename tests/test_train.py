@@ -338,6 +338,33 @@ def test_ddp_inside_multirun_is_refused(toy_dataset, tmp_path):
     assert "Traceback" not in res.stderr
 
 
+def test_a_multirun_checks_every_jobs_config_before_the_first_job_starts(toy_dataset, tmp_path):
+    """``-m loss.alpha=1,-1`` once trained job 0 to the end before refusing job 1."""
+    sweep = tmp_path / "sweep"
+    common = [f"data.root={toy_dataset}", *SMALL["prednet"], *FAST, f"hydra.sweep.dir={sweep}"]
+    res = run_train_cli(["-m", "loss.alpha=1,-1", "model=prednet", *common], tmp_path)
+    assert res.returncode == 1
+    assert res.stderr.strip().splitlines()[-1] == (
+        "dpocc.train: error: job 1 (loss.alpha=-1): loss.alpha must be a finite number >= 0, "
+        "got -1; no job was started"
+    )
+    assert "Traceback" not in res.stderr
+    assert not list(sweep.rglob("config.yaml")) and not list(sweep.rglob("*.ckpt"))
+    # each stage of a job with stages=[...] is checked too: 5-frame windows fit stage 1, not
+    # stage 2's 5 input frames
+    short = make_toy_dataset(tmp_path / "short", segments=4, frames=12, sequence_length=5)
+    args = ["-m", "stages=[one_step,recursive]", "loss.alpha=1,10", "model=prednet"]
+    args += [f"data.root={short}", *SMALL["prednet"], *FAST, "stage.sequence_length=5"]
+    res = run_train_cli([*args, f"hydra.sweep.dir={tmp_path / 'staged'}"], tmp_path)
+    assert res.returncode == 1
+    assert res.stderr.strip().splitlines()[-1] == (
+        "dpocc.train: error: job 0 (loss.alpha=1), stage recursive: stage.extrap_start must be "
+        "null (teacher forcing) or an integer in [1, sequence_length - 1] = [1, 4], got 5; no "
+        "job was started"
+    )
+    assert not list((tmp_path / "staged").rglob("*.ckpt"))
+
+
 def test_alpha_multirun_gives_one_run_directory_per_value(toy_dataset, tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
