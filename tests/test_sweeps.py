@@ -170,6 +170,39 @@ def test_report_sweep_without_a_finished_job_is_one_line(tmp_path):
         f"dpocc.report: error: --sweep {tmp_path}: no finished job (a job directory with "
         "metrics.json, or <job>/<stage>/metrics.json)"
     ]
+    assert not (tmp_path / "r").exists()  # the failed report leaves no empty folder behind
+
+
+VAL_LIMITED = [*(o for o in JOB if not o.startswith("stages=")), "stage=recursive"]
+
+
+def test_report_sweep_of_jobs_with_a_val_limit(toy_dataset, tmp_path):
+    """A sweep setting data.val_limit (as the demo and paper experiments do) once crashed the
+    report ('Subset' object has no attribute 'sequence_length') while scoring the baselines on
+    the limited validation windows, leaving an empty output folder."""
+    sweep_dir = tmp_path / "multirun"
+    args = ["-m", *VAL_LIMITED, "data.val_limit=2", "loss.alpha=1", f"data.root={toy_dataset}"]
+    res = _run("dpocc.train", [*args, f"hydra.sweep.dir={sweep_dir}"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = tmp_path / "report"
+    res = _run("dpocc.report", ["--sweep", str(sweep_dir), "--out", str(out)], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [r["model"] for r in rows] == [
+        "PredNet",
+        "persistence",
+        "ego_persistence",
+        "vacuous",
+        "constant_velocity",
+    ]
+    # the baselines' validation on the jobs' 2 windows, their test on every test window
+    val = evaluate_baseline("vacuous", toy_dataset, tmp_path / "v", split="val", limit=2)
+    whole = evaluate_baseline("vacuous", toy_dataset, tmp_path / "w", split="val")
+    test = evaluate_baseline("vacuous", toy_dataset, tmp_path / "t")
+    assert val["mse"]["count"] == [2] * 3 and whole["mse"]["count"][0] > 2
+    assert float(rows[3]["val_mse"]) == pytest.approx(val["mse"]["mean"])
+    assert float(rows[3]["val_mse"]) != pytest.approx(whole["mse"]["mean"])
+    assert float(rows[3]["test_mse"]) == pytest.approx(test["mse"]["mean"])
 
 
 def _metric(mean: float) -> dict:
@@ -259,6 +292,34 @@ def test_report_sweep_on_job_directories(toy_dataset, tmp_path):
     assert all(r["test_mse_best_baseline"] == BASELINE_NAMES[best["model"]] for r in rows)
     assert best["test_mse_diff_baseline"] == "0.0" and rows[0]["test_mse_diff_baseline"] == ""
     _paired_jobs(sweep_dir, out, tmp_path)
+
+
+def test_report_sweep_refuses_jobs_on_different_datasets(toy_dataset, tmp_path):
+    from toydata import make_toy_dataset
+
+    from dpocc.errors import ConfigError
+    from dpocc.identity import dataset_identity, describe
+    from dpocc.sweeps import sweep_report
+
+    other = make_toy_dataset(tmp_path / "other", seed=1)
+    sweep_dir = tmp_path / "multirun"
+    for num, (alpha, data) in enumerate((("1", toy_dataset), ("10", other))):
+        run = _fake_job(sweep_dir, num, alpha, toy_dataset, 0.01) / "recursive"
+        summary = json.loads((run / "metrics.json").read_text())
+        summary["dataset"] = dataset_identity(data)  # job 1 tested on the other dataset
+        (run / "metrics.json").write_text(json.dumps(summary))
+    out = tmp_path / "report"
+    with pytest.raises(ConfigError) as err:
+        sweep_report(sweep_dir, out)
+    ours, theirs = describe(dataset_identity(toy_dataset)), describe(dataset_identity(other))
+    assert str(err.value) == (
+        f"job 0 and job 1 were scored on different datasets: job 0 on {ours}, job 1 on "
+        f"{theirs}; report each dataset's results in a table of its own"
+    )
+    assert not out.exists()  # refused before anything was scored or written
+    res = _run("dpocc.report", ["--sweep", str(sweep_dir), "--out", str(out)], tmp_path)
+    assert res.returncode == 1 and not out.exists()
+    assert res.stderr.strip().splitlines() == [f"dpocc.report: error: {err.value}"]
 
 
 def _paired_jobs(sweep_dir: Path, out: Path, tmp_path: Path) -> None:
