@@ -378,34 +378,53 @@ def _plot(
     from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
     from dpocc.viz import BASELINE_STYLE
 
-    if len(keys) == 1:
-        labels = [r["description"].overrides.get(keys[0], "") for r in rows]
-        xlabel = keys[0]
+    # x: the one swept key, or the first numeric one of several; one line per value of the others
+    xkey = keys[0] if len(keys) == 1 else None
+    if len(keys) > 1:
+        xkey = next(
+            (k for k in keys if _numeric([r["description"].overrides.get(k, "") for r in rows])),
+            None,
+        )
+    if xkey is not None:
+        labels = [r["description"].overrides.get(xkey, "") for r in rows]
+        xlabel = xkey
     else:
         labels = [r["job"] for r in rows]
         xlabel = "job" + (f" ({', '.join(keys)})" if keys else "")
+    others = [k for k in keys if k != xkey] if xkey is not None else []
+    series: dict[str, list[int]] = {}
+    for i, r in enumerate(rows):
+        name = ", ".join(f"{k}={r['description'].overrides.get(k, '')}" for k in others)
+        series.setdefault(name, []).append(i)
     numeric = _numeric(labels)
     xs = numeric if numeric is not None else list(range(len(rows)))
     logx = numeric is not None and min(xs) > 0 and max(xs) / min(xs) >= 10
     fig, axes = plt.subplots(1, len(SWEEP_METRICS), figsize=(14.5, 3.8), layout="constrained")
     for ax, (metric, title, scale) in zip(axes, SWEEP_METRICS, strict=True):
-        for split, marker, offset in (("val", "o", -0.03), ("test", "s", 0.03)):
-            pts = [(x, r[split][metric]) for x, r in zip(xs, rows, strict=True) if r[split]]
-            if not pts:
-                continue
-            # validation and test side by side: a small shift (multiplicative on a log axis)
-            shifted = [x * (1 + offset) if logx else x + offset * 4 for x, _ in pts]
-            ax.errorbar(
-                shifted,
-                [m["mean"] * scale for _, m in pts],
-                yerr=[(m.get("se") or 0.0) * scale for _, m in pts],
-                marker=marker,
-                ls="-" if numeric is not None else "none",
-                capsize=3,
-                label=split,
-            )
+        values = []
+        for k, (name, members) in enumerate(series.items()):
+            for split, marker, offset in (("val", "o", -0.03), ("test", "s", 0.03)):
+                pts = [(xs[i], rows[i][split][metric]) for i in members if rows[i][split]]
+                if not pts:
+                    continue
+                pts.sort(key=lambda p: p[0])
+                # validation and test side by side: a small shift (multiplicative on a log axis)
+                shifted = [x * (1 + offset) if logx else x + offset * 4 for x, _ in pts]
+                values += [m["mean"] * scale for _, m in pts]
+                ax.errorbar(
+                    shifted,
+                    [m["mean"] * scale for _, m in pts],
+                    yerr=[(m.get("se") or 0.0) * scale for _, m in pts],
+                    marker=marker,
+                    ls=("-" if split == "test" else "--") if numeric is not None else "none",
+                    color=f"C{k}",
+                    alpha=1.0 if split == "test" else 0.6,
+                    capsize=3,
+                    label=f"{name}: {split}" if name else split,
+                )
         for b in base_rows:
             style = BASELINE_STYLE.get(b["name"], {"color": "0.5"})
+            values.append(b["test"][metric]["mean"] * scale)
             ax.axhline(
                 b["test"][metric]["mean"] * scale,
                 ls="--",
@@ -420,7 +439,8 @@ def _plot(
         ax.set_xlabel(xlabel)
         ax.set_title(title)
         ax.grid(alpha=0.3)
-        if metric != "dynamic_mse" and base_rows:
+        spread = [v for v in values if v > 0]
+        if metric != "dynamic_mse" and spread and max(spread) / min(spread) >= 10:
             ax.set_yscale("log")  # the vacuous rows sit far above the rest (as in Figure 4)
             ax.yaxis.set_major_formatter(ScalarFormatter())
             ax.yaxis.set_minor_formatter(NullFormatter())

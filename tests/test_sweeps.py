@@ -351,3 +351,40 @@ def _paired_jobs(sweep_dir: Path, out: Path, tmp_path: Path) -> None:
     assert rows[2]["test_is_diff_ref"] == ""  # job 2: no per-window values
     md = (out / "sweep.md").read_text()
     assert "reference row, job 0" in md and "No Δ for job 2:" in md
+
+
+def test_a_sweep_of_a_model_and_a_number_draws_one_line_per_model(tmp_path, monkeypatch):
+    """-m model=double_prong,prednet loss.alpha=1,10 once joined both models' points in one
+    zig-zag line per split, with no legend per model; and a narrow MSE range on a log axis had
+    one tick label."""
+    from types import SimpleNamespace
+
+    import dpocc.sweeps as sweeps
+
+    figures = []
+    monkeypatch.setattr(sweeps, "save_figure", lambda fig, path, **kw: figures.append(fig))
+    rows = []
+    for j, (model, alpha) in enumerate(
+        [(m, a) for m in ("double_prong", "prednet") for a in (1, 10)]
+    ):
+        value = {k: {"mean": 0.03 + 0.001 * j, "se": 0.001} for k, _, _ in sweeps.SWEEP_METRICS}
+        overrides = {"model": model, "loss.alpha": str(alpha)}
+        rows.append(
+            {
+                "description": SimpleNamespace(overrides=overrides),
+                "job": f"job {j}",
+                "val": value,
+                "test": value,
+            }
+        )
+    base = [
+        {"name": "persistence", "test": {k: {"mean": 0.05} for k, _, _ in sweeps.SWEEP_METRICS}}
+    ]
+    sweeps._plot(rows, ["model", "loss.alpha"], base, tmp_path / "sweep.png")
+    (fig,) = figures
+    mse = fig.axes[0]
+    assert mse.get_xlabel() == "loss.alpha" and mse.get_yscale() == "linear"
+    lines = [ln for ln in mse.get_lines() if ln.get_marker() in ("o", "s")]  # not the caps
+    assert len(lines) == 4 and all(len(ln.get_xdata()) == 2 for ln in lines)  # model x split
+    names = fig.legends[0].get_texts()
+    assert {t.get_text() for t in names} >= {"model=double_prong: test", "model=prednet: val"}
