@@ -587,6 +587,7 @@ def figure_curves(results: list[dict[str, Any]], path: Path) -> plt.Figure:
             ax.set_title(f"{title}, {stage_label(st) or 'stage unknown'}")
             ax.set_xlabel("optimizer step")
             ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="y", useOffset=False)  # no "1e-7+2.5299e-2" on flat curves
     legend: dict[str, Any] = {}
     for k, (r, chain) in enumerate(zip(networks, chains, strict=True)):
         colour = f"C{k}"
