@@ -82,6 +82,11 @@ def unknown_override(config_name: str, argv: Sequence[str]) -> str | None:
         overrides = OverridesParser.create().parse_overrides(args)
     except Exception:  # Hydra's parser reports its own syntax errors
         return None
+    for o in overrides:
+        option = "" if o.is_sweep_override() else str(o.value())
+        missing = _missing_extra(o.key_or_group, option)
+        if missing:
+            return missing
     groups = config_groups(config_name)
     picks, swept = [], set()
     for o in overrides:
@@ -121,6 +126,33 @@ def unknown_override(config_name: str, argv: Sequence[str]) -> str | None:
             hint = f" (did you mean {guess}?)" if close else ""
             return f"{key}: no such setting{hint}; to add a new one, write +{o.input_line}"
     return None
+
+
+# Hydra choices that need an optional dependency: (group, option) -> (module, extra).
+_EXTRAS = {
+    ("hydra/sweeper", "optuna"): ("optuna", "search"),
+    ("hydra/launcher", "slurm"): ("hydra_plugins.hydra_submitit_launcher", "cluster"),
+    ("hydra/launcher", "local"): ("hydra_plugins.hydra_submitit_launcher", "cluster"),
+}
+
+
+def _missing_extra(group: str, option: str) -> str | None:
+    """The refusal of a Hydra choice whose optional dependency is not installed."""
+    import importlib.util
+
+    need = _EXTRAS.get((group, option))
+    if need is None:
+        return None
+    try:
+        found = importlib.util.find_spec(need[0]) is not None
+    except ModuleNotFoundError:
+        found = False
+    if found:
+        return None
+    return (
+        f"{group}={option} needs dpocc's optional dependencies '{need[1]}': "
+        f"pip install 'dpocc[{need[1]}]' (or, in a checkout, pip install -e '.[{need[1]}]')"
+    )
 
 
 def _has(cfg: object, key: str) -> bool:

@@ -196,3 +196,19 @@ def test_the_entry_point_prints_it_as_one_line(tmp_path):
         "dpocc.generate: error: grid=tinyy: Could not find 'grid/tinyy' (did you mean "
         "grid=tiny?); grid is one of cpu, demo, paper, small, tiny"
     ]
+
+
+def test_a_choice_whose_extra_is_missing_says_what_to_install(monkeypatch):
+    import importlib.util
+
+    from dpocc.cli import unknown_override
+
+    assert unknown_override("train", ["-m", "hydra/sweeper=optuna"]) is None  # installed here
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "optuna" else real(name, *a)
+    )
+    assert unknown_override("train", ["-m", "hydra/sweeper=optuna"]) == (
+        "hydra/sweeper=optuna needs dpocc's optional dependencies 'search': pip install "
+        "'dpocc[search]' (or, in a checkout, pip install -e '.[search]')"
+    )
