@@ -66,7 +66,7 @@ from dpocc.resume import (
     resume_config,
 )
 from dpocc.rundir import RunDirectory, RunLocked, StartGuard, checkpoint_step, run_dir_of
-from dpocc.shards import ShardError, empty_splits, load_manifest
+from dpocc.shards import ShardError, check_sizes, empty_splits, load_manifest
 from dpocc.threads import ThreadTunerCallback, configure_threads
 
 __all__ = [
@@ -222,6 +222,7 @@ def validate_config(cfg: DictConfig) -> dict[str, Any]:
     for split, reason in empty_splits(manifest).items():
         if split in needed:
             raise ShardError(f"data.root={root}: the {split} split has no windows: {reason}")
+    check_sizes(root, manifest)
     return manifest
 
 

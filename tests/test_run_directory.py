@@ -332,3 +332,22 @@ def test_metrics_json_is_strict_and_short_and_a_finished_run_says_where_it_is(tm
         f"val mse 0.01235; test mse 0.02, dynamic mse 0.003, is 2.5; all in "
         f"{tmp_path / rundir.METRICS}"
     )
+
+
+def test_a_truncated_shard_is_found_before_the_first_step(tmp_path, toy_dataset):
+    import shutil
+
+    from test_train import _cfg
+
+    from dpocc.shards import ShardError
+    from dpocc.train import train
+
+    data = tmp_path / "data"
+    shutil.copytree(toy_dataset, data)
+    shard = sorted(data.glob("segments/*/masses.npy"))[-1]
+    shard.write_bytes(shard.read_bytes()[:1000])
+    with pytest.raises(ShardError) as err:
+        train(_cfg(tmp_path / "run", data, "prednet"))
+    assert str(err.value).startswith(f"{shard}: truncated: 1000 bytes, the manifest records ")
+    assert f"python -m dpocc.shards verify {data}" in str(err.value)
+    assert not (tmp_path / "run").exists()  # nothing written

@@ -184,6 +184,35 @@ def _open_checked(root: Path, record: Mapping[str, Any], key: str, verify: str) 
     return arr
 
 
+def check_sizes(root: str | Path, manifest: Mapping[str, Any]) -> None:
+    """Before training: every shard file the manifest lists exists and has the size it records
+    (a ``stat`` per file, no data read), so that a truncated or missing shard is reported before
+    the first step rather than in the middle of an epoch.
+
+    Raises:
+        ShardError: naming the first bad file, how many are bad, and the command that checks
+            the whole dataset.
+    """
+    root = Path(root)
+    bad = []
+    for name, record in manifest["segments"].items():
+        for key in ARRAYS:
+            info = record["files"][key]
+            path = root / record["dir"] / f"{key}.npy"
+            size = path.stat().st_size if path.is_file() else None
+            if size is None:
+                bad.append(f"{path}: missing shard file of segment {name!r}")
+            elif size != info["bytes"]:
+                what = "truncated" if size < info["bytes"] else "larger than recorded"
+                bad.append(f"{path}: {what}: {size} bytes, the manifest records {info['bytes']}")
+    if bad:
+        more = f" (and {len(bad) - 1} more files)" if len(bad) > 1 else ""
+        raise ShardError(
+            f"{bad[0]}{more}; nothing was trained. Check every shard with: "
+            f"python -m dpocc.shards verify {root}"
+        )
+
+
 def check_values(key: str, array: np.ndarray, where: str) -> None:
     """Check the values of one shard array; a cheap vectorized pass when they are valid.
 
