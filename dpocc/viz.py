@@ -117,8 +117,10 @@ def plot_sequence(
     dt: float = 0.1,
     title: str | None = None,
     cell_inches: float = 1.6,
+    columns: int = 10,
 ) -> Any:
-    """A strip of eOGM (or OGM) frames with the dynamic mask outlined in white.
+    """Rows of at most ``columns`` eOGM (or OGM) frames with the dynamic mask outlined in
+    white, and a colour key below them.
 
     Args:
         masses: ``(T, 2, H, W)`` masses.
@@ -128,6 +130,7 @@ def plot_sequence(
         dt: seconds between frames, for the captions.
         title: figure title.
         cell_inches: width of one frame in inches.
+        columns: frames per row (20 frames in one row made a 3840-pixel-wide strip).
 
     Returns:
         A matplotlib Figure.
@@ -151,9 +154,17 @@ def plot_sequence(
     if md is not None and md.shape != (t_len, *m.shape[2:]):
         raise ValueError(f"mask must be {(t_len, *m.shape[2:])}, got shape {md.shape}")
     rgb = ogm_to_rgb(pignistic(m)) if ogm else eogm_to_rgb(m)
+    from matplotlib.patches import Patch
+
     n = len(idx)
-    fig, axes = plt.subplots(1, n, figsize=(cell_inches * n, cell_inches * 1.25), squeeze=False)
-    for ax, i in zip(axes[0], idx, strict=True):
+    cols = max(1, min(columns, n))
+    nrows = -(-n // cols)
+    fig, axes = plt.subplots(
+        nrows, cols, figsize=(cell_inches * cols, cell_inches * 1.2 * nrows + 0.6), squeeze=False
+    )
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    for ax, i in zip(axes.flat, idx, strict=False):
         ax.imshow(rgb[i], origin="lower", interpolation="nearest")
         if md is not None and md[i].any():
             ax.contour(md[i], levels=[0.5], colors="white", linewidths=0.8, origin="lower")
@@ -162,7 +173,19 @@ def plot_sequence(
         ax.set_yticks([])
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    if ogm:
+        key = [("p(O) = 1", (1, 0, 0)), ("p(O) = 0.5", (0, 1, 0)), ("p(O) = 0", (0, 0, 1))]
+    else:
+        key = [
+            ("m(O): occupied", (1, 0, 0)),
+            ("m(Θ): unknown", (0, 1, 0)),
+            ("m(F): free", (0, 0, 1)),
+        ]
+    handles = [Patch(facecolor=c, edgecolor="0.3", label=t) for t, c in key]
+    if md is not None:
+        handles.append(Patch(facecolor="0.6", edgecolor="white", lw=1.5, label="dynamic mask"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.35 / (cell_inches * 1.2 * nrows + 0.6), 1, 1))
     return fig
 
 
@@ -202,7 +225,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"({args.split} #{args.index})",
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=args.dpi)
+    from dpocc.atomic import save_figure, storage_errors
+
+    with storage_errors(args.out):
+        save_figure(fig, args.out, dpi=args.dpi)
     print(f"wrote {args.out}")
     return 0
 

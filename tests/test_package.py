@@ -108,8 +108,9 @@ def test_dpocc_comes_from_the_installed_wheel(venv, tmp_path):
         (["dpocc-generate", "--help"], "grid: cpu, demo, paper, small, tiny"),
         (["python", "-m", "dpocc.generate", "--cfg", "job"], "grid.height: 128"),
         (["dpocc-pipeline", "demo", "--help"], "converged, cpu_study, demo, paper"),
+        (["dpocc-viz", "--help"], "Draw one eOGM window of a dataset"),
     ],
-    ids=["train-cfg", "train-help", "generate-help", "generate-cfg", "pipeline-help"],
+    ids=["train-cfg", "train-help", "generate-help", "generate-cfg", "pipeline-help", "viz-help"],
 )
 def test_installed_entry_points_find_their_configs(venv, tmp_path, cmd, expected):
     res = _run_installed(venv, tmp_path, *cmd)
