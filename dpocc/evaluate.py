@@ -60,6 +60,9 @@ from dpocc.precision import resolve_precision
 from dpocc.quiet import quiet_lightning
 from dpocc.rundir import find_checkpoint
 
+# Seconds between frames: 10 Hz, Waymo's LiDAR rate and the simulator's.
+STEP_SECONDS = 0.1
+
 __all__ = ["WindowIds", "evaluate_baseline", "evaluate_run", "main", "write_windows"]
 
 PAPER_EXTRAP_START = 5  # 5 input frames, 15 predicted (docs/decisions.md, "Window length")
@@ -123,7 +126,7 @@ def evaluate_run(
     extrap_start: int | None = PAPER_EXTRAP_START,
     batch_size: int | None = None,
     accelerator: str = "auto",
-    step_seconds: float = 0.1,
+    step_seconds: float = STEP_SECONDS,
     precision: str | None = None,
     out_dir: str | Path | None = None,
 ) -> dict[str, Any]:
@@ -231,7 +234,7 @@ def evaluate_baseline(
     split: str = "test",
     extrap_start: int = PAPER_EXTRAP_START,
     batch_size: int = 16,
-    step_seconds: float = 0.1,
+    step_seconds: float = STEP_SECONDS,
     limit: int | None = None,
 ) -> dict[str, Any]:
     """Score a baseline on a dataset's windows; write and return its results.
