@@ -37,6 +37,7 @@ from dpocc.constant_velocity import ObjectTrack, constant_velocity, label_compon
 from dpocc.ego_motion import check_baseline_inputs, extrapolate_poses, planar_pose
 from dpocc.eogm.fusion import warp_masses
 from dpocc.eogm.grid import GridSpec, ego_footprint_mask
+from dpocc.predictors import baseline_names
 
 __all__ = [
     "BASELINES",
@@ -54,12 +55,7 @@ __all__ = [
     "vacuous",
 ]
 
-DISPLAY_NAMES = {
-    "persistence": "Persistence",
-    "ego_persistence": "Ego persistence",
-    "vacuous": "Vacuous",
-    "constant_velocity": "Constant velocity",
-}
+DISPLAY_NAMES = baseline_names()  # dpocc.predictors, the one registry of predictors
 
 
 def persistence(

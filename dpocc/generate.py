@@ -684,7 +684,7 @@ def _hydra_main() -> None:
 
 
 if __name__ == "__main__":
-    from dpocc.cli import refuse_unknown_overrides
+    from dpocc.overrides import refuse_unknown_overrides
 
     refuse_unknown_overrides("generate", "dpocc.generate")
     main()

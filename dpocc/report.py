@@ -65,6 +65,7 @@ from dpocc.errors import ConfigError, one_line_errors
 from dpocc.horizons import horizon_table
 from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
 from dpocc.occupancy_scores import HIGHER_IS_BETTER
+from dpocc.predictors import baseline_keys, network_order, paper_table
 from dpocc.viz import BASELINE_STYLE, DISPLAY_NAMES, eogm_to_rgb, figure3, text_inches
 
 __all__ = [
@@ -81,15 +82,10 @@ __all__ = [
 ]
 
 # The paper's networks in its order, then those added since (no paper values in Table I).
-ORDER = ["DoubleProng", "MIM", "PredRNNpp", "PredNet", "SimVP", "TAU"]
-
-# Table I of the paper (docs/decisions.md, "Table I"): params, MSE x1e-2, dynamic MSE x1e-3, IS.
-PAPER_TABLE = {
-    "DoubleProng": ("1.8M", 3.17, 2.03, 5.86),
-    "MIM": ("6.8M", 3.41, 2.23, 6.86),
-    "PredRNNpp": ("1.8M", 3.45, 2.38, 7.08),
-    "PredNet": ("1.2M", 3.50, 2.53, 7.58),
-}
+# Table order and the paper's Table I (params, MSE x1e-2, dynamic MSE x1e-3, IS) by class name:
+# dpocc.predictors.
+ORDER = network_order()
+PAPER_TABLE = paper_table()
 
 
 def _result_path(run: Path, split: str, baseline: bool) -> Path:
@@ -147,7 +143,7 @@ def load_results(
         res["dataset"] = identity.identity_of(res) or identity.identity_of(
             res["windows"].meta if res["windows"] is not None else None
         )
-        res["baseline"] = res.get("model") in BASELINES and not res.get("checkpoint")
+        res["baseline"] = is_baseline(str(res.get("model"))) and not res.get("checkpoint")
         if is_baseline and not res["baseline"]:
             raise ConfigError(
                 f"{path}: model {res.get('model')!r} is not a baseline ({', '.join(BASELINES)})"
@@ -166,7 +162,7 @@ def load_results(
         r["label"] = name if names.count(name) == 1 else f"{name} ({Path(r['run_dir']).name})"
         r["group"] = ("baseline", r["model"], r["run_dir"])
     rank = {m: i for i, m in enumerate(ORDER)}
-    base_rank = {m: i for i, m in enumerate(BASELINES)}
+    base_rank = {m: i for i, m in enumerate(baseline_keys())}
 
     def key(r: dict[str, Any]) -> tuple[int, int, str]:
         if r["baseline"]:

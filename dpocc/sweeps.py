@@ -198,17 +198,17 @@ def sweep_report(
     sweep_dir: str | Path,
     out_dir: str | Path,
     *,
-    baselines: Sequence[str] = (
-        "persistence",
-        "ego_persistence",
-        "vacuous",
-        "constant_velocity",
-    ),
+    baselines: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Write ``sweep.md``, ``sweep.csv`` and ``sweep.png`` for a multirun directory (module
-    docstring); return the rows (``job``, ``overrides``, ``summary``, ``test``) and paths."""
+    docstring); return the rows (``job``, ``overrides``, ``summary``, ``test``) and paths.
+    ``baselines``: the baseline keys scored beside the jobs (default: every baseline of
+    :mod:`dpocc.predictors`)."""
     from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
+    from dpocc.predictors import baseline_keys
     from dpocc.viz import DISPLAY_NAMES
+
+    baselines = baseline_keys() if baselines is None else baselines
 
     out = Path(out_dir)
     finished, unfinished = find_jobs(sweep_dir)

@@ -828,7 +828,7 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
-    from dpocc.cli import refuse_unknown_overrides
+    from dpocc.overrides import refuse_unknown_overrides
 
     refuse_unknown_overrides("train", "dpocc.train")
     main()

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from dpocc.atomic import save_figure
+from dpocc.predictors import baseline_styles, network_names
 
 __all__ = [
     "BASELINE_STYLE",
@@ -42,21 +43,10 @@ __all__ = [
     "text_inches",
 ]
 
-# The networks' names in tables and figures, by class name.
-DISPLAY_NAMES = {
-    "DoubleProng": "Double-prong",
-    "MIM": "MIM",
-    "PredRNNpp": "PredRNN++",
-    "PredNet": "PredNet",
-    "SimVP": "SimVP-gSTA",
-    "TAU": "TAU",
-}
-BASELINE_STYLE = {  # dashed and grey, so that the networks stand out in Figure 4
-    "persistence": {"color": "0.25", "marker": "s"},
-    "ego_persistence": {"color": "0.5", "marker": "^"},
-    "vacuous": {"color": "0.7", "marker": "x"},
-    "constant_velocity": {"color": "0.0", "marker": "d"},  # the one that moves objects: darkest
-}
+# The networks' names in tables and figures (by class name) and the baselines' curve styles:
+# dpocc.predictors, the one registry of predictors.
+DISPLAY_NAMES = network_names()
+BASELINE_STYLE = baseline_styles()
 FIGURE3_TIMES = (0.1, 0.5, 1.0, 1.5)  # seconds after the last input (paper, Figure 3)
 ROW_LABEL_WIDTH = 18  # characters per line of a Figure 3 row label (written across)
 # What the colours of Figure 3 mean (dpocc.viz.eogm_to_rgb): RGB = (m(O), m(Θ), m(F)).

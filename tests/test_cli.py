@@ -168,13 +168,13 @@ def test_tab_completion_of_the_console_scripts(tmp_path, script, line, expected)
     ],
 )
 def test_a_misspelt_override_is_one_line_with_the_closest_name(argv, line):
-    from dpocc.cli import unknown_override
+    from dpocc.overrides import unknown_override
 
     assert unknown_override("train", argv) == line
 
 
 def test_generate_settings_are_checked_without_resolving_them():
-    from dpocc.cli import unknown_override
+    from dpocc.overrides import unknown_override
 
     # out_dir interpolates ${hydra:...}, which only Hydra's run sets: not resolved by the check
     assert unknown_override("generate", ["out_dir=x", "source.num_segments=3"]) is None
@@ -201,7 +201,7 @@ def test_the_entry_point_prints_it_as_one_line(tmp_path):
 def test_a_choice_whose_extra_is_missing_says_what_to_install(monkeypatch):
     import importlib.util
 
-    from dpocc.cli import unknown_override
+    from dpocc.overrides import unknown_override
 
     assert unknown_override("train", ["-m", "hydra/sweeper=optuna"]) is None  # installed here
     real = importlib.util.find_spec
