@@ -349,7 +349,11 @@ def build(
     module: OccupancyForecaster = hydra.utils.instantiate(cfg.module, _recursive_=False)
     module.run_hparams = {"stage": str(cfg.stage.name)}
     module.run_hparams.update(
-        {k: _hparam_value(v) for k, v in override_values(overrides or []).items()}
+        {
+            k: _hparam_value(v)
+            for k, v in override_values(overrides or []).items()
+            if k not in _LOGGED_BY_THE_MODULE
+        }
     )
     if cfg.get("init_from") and resume_from is None:
         load_init_weights(module, cfg.init_from)
@@ -383,6 +387,13 @@ def build(
         enable_autolog_hparams=False,  # the module logs them, with the hp/ metrics
     )
     return datamodule, module, trainer
+
+
+# Overrides whose values the module logs among its hyperparameters under a short name
+# (forecaster.on_fit_start): not logged twice (HPARAMS showed both alpha and loss.alpha).
+_LOGGED_BY_THE_MODULE = frozenset(
+    {"loss.alpha", "stage.lr", "stage.extrap_start", "stage.sequence_length"}
+)
 
 
 def _hparam_value(value: str) -> str | float:

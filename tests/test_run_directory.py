@@ -351,3 +351,15 @@ def test_a_truncated_shard_is_found_before_the_first_step(tmp_path, toy_dataset)
     assert str(err.value).startswith(f"{shard}: truncated: 1000 bytes, the manifest records ")
     assert f"python -m dpocc.shards verify {data}" in str(err.value)
     assert not (tmp_path / "run").exists()  # nothing written
+
+
+def test_an_override_the_module_logs_is_not_logged_twice(tmp_path, toy_dataset):
+    from omegaconf import OmegaConf
+    from test_train import _cfg
+
+    from dpocc.train import train
+
+    extra = ["logger=csv", "loss.alpha=3", "test_after_fit=false"]
+    train(_cfg(tmp_path, toy_dataset, "prednet", extra), overrides=["loss.alpha=3", "seed=4"])
+    hparams = OmegaConf.load(tmp_path / "csv" / "hparams.yaml")
+    assert hparams.alpha == 3.0 and "loss.alpha" not in hparams and hparams.seed == 4.0
