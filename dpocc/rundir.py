@@ -50,7 +50,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from dpocc.atomic import StorageError, write_text
+from dpocc.atomic import StorageError, storage_errors, write_text
 from dpocc.checkpoints import CheckpointError, read_checkpoint
 from dpocc.commands import resume_command
 from dpocc.errors import ConfigError, DpoccError
@@ -216,9 +216,10 @@ class RunLock:
     def acquire(self) -> RunLock:
         if self._fd is not None:
             return self
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            with storage_errors(self.path, "nothing was written"):  # full or read-only disk
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:

@@ -363,3 +363,24 @@ def test_an_override_the_module_logs_is_not_logged_twice(tmp_path, toy_dataset):
     train(_cfg(tmp_path, toy_dataset, "prednet", extra), overrides=["loss.alpha=3", "seed=4"])
     hparams = OmegaConf.load(tmp_path / "csv" / "hparams.yaml")
     assert hparams.alpha == 3.0 and "loss.alpha" not in hparams and hparams.seed == 4.0
+
+
+def test_a_run_directory_on_a_read_only_disk_is_one_line(tmp_path, monkeypatch):
+    import errno
+
+    from dpocc.atomic import StorageError
+
+    real_open = os.open
+
+    def read_only(path, *args, **kwargs):
+        if str(path).endswith(rundir.LOCK):
+            raise OSError(errno.EROFS, "Read-only file system", str(path))
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", read_only)
+    with pytest.raises(StorageError) as err:
+        RunLock(tmp_path / "run").acquire()
+    assert str(err.value).startswith(
+        f"{tmp_path / 'run' / rundir.LOCK}: the directory is read-only"
+    )
+    assert "nothing was written" in str(err.value) and "\n" not in str(err.value)
