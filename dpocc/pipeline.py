@@ -9,9 +9,10 @@ already done, so an interrupted pipeline resumes where it stopped:
 
 - generation resumes segment by segment (``dpocc.generate`` skips finished segments);
 - a baseline result newer than the dataset's manifest is kept;
-- a training run with ``metrics.json`` is done; one with a ``config.yaml`` but no
-  ``metrics.json`` is resumed (``python -m dpocc.train resume=<run>``: its own config, the newest
-  checkpoint, optimizer, epoch, step and position in the epoch restored);
+- a training run with ``metrics.json`` is done; one with a ``config.yaml`` and a checkpoint but
+  no ``metrics.json`` is resumed (``python -m dpocc.train resume=<run>``: its own config, the
+  newest checkpoint, optimizer, epoch, step and position in the epoch restored); one that died
+  before its first checkpoint starts again in place;
 - an evaluation newer than its checkpoint is kept.
 
 ``seeds: {model: [0, 1, 2]}`` trains a model once per seed, into
@@ -182,7 +183,8 @@ class Pipeline:
             print(f"done already: {run}")
             return run
         log = self._log(model, stage, seed)
-        if (run / rundir.CONFIG).is_file():  # started: everything else comes from its config
+        started = (run / rundir.CONFIG).is_file() and rundir.RunDirectory(run).checkpoint_files()
+        if started:  # interrupted after a checkpoint: everything else comes from its config
             self._timed(run, _run([self.python, "-m", "dpocc.train", f"resume={run}"], log))
             return run
         cmd = [

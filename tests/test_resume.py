@@ -474,6 +474,10 @@ def test_pipeline_resumes_a_started_run_from_its_own_config(tmp_path, monkeypatc
     assert "model=prednet" in commands[-1] and not any("resume=" in c for c in commands[-1])
     run.mkdir(parents=True)
     (run / "config.yaml").write_text("{}")
+    pipe.train("prednet", "one_step")  # died before its first checkpoint: started again
+    assert "model=prednet" in commands[-1] and not any("resume=" in c for c in commands[-1])
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "last.ckpt").write_text("")
     pipe.train("prednet", "one_step")
     assert commands[-1][-3:] == ["-m", "dpocc.train", f"resume={run}"]
 
