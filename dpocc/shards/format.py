@@ -156,15 +156,23 @@ def _check_frames(
         )
 
 
-def _open_checked(root: Path, record: Mapping[str, Any], key: str, verify: str) -> np.ndarray:
-    info = record["files"][key]
-    path = root / record["dir"] / f"{key}.npy"
-    if not path.exists():
-        raise ShardError(f"{path}: missing shard file of segment {record['name']!r}")
+def _size_problem(path: Path, info: Mapping[str, Any], segment: str) -> str | None:
+    """What is wrong with the size of a shard file against its record, or None."""
+    if not path.is_file():
+        return f"{path}: missing shard file of segment {segment!r}"
     size = path.stat().st_size
     if size != info["bytes"]:
         what = "truncated" if size < info["bytes"] else "larger than recorded"
-        raise ShardError(f"{path}: {what}: {size} bytes, the manifest records {info['bytes']}")
+        return f"{path}: {what}: {size} bytes, the manifest records {info['bytes']}"
+    return None
+
+
+def _open_checked(root: Path, record: Mapping[str, Any], key: str, verify: str) -> np.ndarray:
+    info = record["files"][key]
+    path = root / record["dir"] / f"{key}.npy"
+    problem = _size_problem(path, info, record["name"])
+    if problem:
+        raise ShardError(problem)
     try:
         arr = np.load(path, mmap_mode="r", allow_pickle=False)
     except Exception as exc:
@@ -197,14 +205,9 @@ def check_sizes(root: str | Path, manifest: Mapping[str, Any]) -> None:
     bad = []
     for name, record in manifest["segments"].items():
         for key in ARRAYS:
-            info = record["files"][key]
-            path = root / record["dir"] / f"{key}.npy"
-            size = path.stat().st_size if path.is_file() else None
-            if size is None:
-                bad.append(f"{path}: missing shard file of segment {name!r}")
-            elif size != info["bytes"]:
-                what = "truncated" if size < info["bytes"] else "larger than recorded"
-                bad.append(f"{path}: {what}: {size} bytes, the manifest records {info['bytes']}")
+            problem = _size_problem(root / record["dir"] / f"{key}.npy", record["files"][key], name)
+            if problem:
+                bad.append(problem)
     if bad:
         more = f" (and {len(bad) - 1} more files)" if len(bad) > 1 else ""
         raise ShardError(
