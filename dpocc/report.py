@@ -57,7 +57,6 @@ import torch
 
 from dpocc import identity, paired, rundir
 from dpocc.atomic import atomic_write, save_figure, storage_errors, write_text
-from dpocc.baselines import BASELINES
 from dpocc.baselines import DISPLAY_NAMES as BASELINE_NAMES
 from dpocc.cost import COST_CSV_HEAD, COST_HEAD, cost_cells, cost_csv, cost_note, machine_marks
 from dpocc.cost import format_parameters as _params
@@ -65,7 +64,7 @@ from dpocc.errors import ConfigError, one_line_errors
 from dpocc.horizons import horizon_table
 from dpocc.labels import describe_run, run_labels, run_stage, stage_label, wrap_label
 from dpocc.occupancy_scores import HIGHER_IS_BETTER
-from dpocc.predictors import baseline_keys, network_order, paper_table
+from dpocc.predictors import baseline_keys, is_baseline, network_order, paper_table
 from dpocc.viz import BASELINE_STYLE, DISPLAY_NAMES, eogm_to_rgb, figure3, text_inches
 
 __all__ = [
@@ -135,8 +134,8 @@ def load_results(
             (:func:`dpocc.identity.check_one_dataset`), in one line naming two of them.
     """
     results = []
-    for run, is_baseline in [*((r, False) for r in runs), *((b, True) for b in baselines)]:
-        path = _result_path(Path(run), split, is_baseline)
+    for run, given_as_baseline in [*((r, False) for r in runs), *((b, True) for b in baselines)]:
+        path = _result_path(Path(run), split, given_as_baseline)
         res = json.loads(path.read_text())
         res["run_dir"] = _run_of(Path(run), res)
         res["windows"] = _windows_of(path, split, res)
@@ -144,9 +143,10 @@ def load_results(
             res["windows"].meta if res["windows"] is not None else None
         )
         res["baseline"] = is_baseline(str(res.get("model"))) and not res.get("checkpoint")
-        if is_baseline and not res["baseline"]:
+        if given_as_baseline and not res["baseline"]:
             raise ConfigError(
-                f"{path}: model {res.get('model')!r} is not a baseline ({', '.join(BASELINES)})"
+                f"{path}: model {res.get('model')!r} is not a baseline "
+                f"({', '.join(baseline_keys())})"
             )
         results.append(res)
     networks = [r for r in results if not r["baseline"]]
