@@ -34,7 +34,8 @@ def unknown_override(config_name: str, argv: Sequence[str]) -> str | None:
     """The one-line refusal of the first override of ``argv`` that names a setting the config
     ``config_name`` does not have (without ``+``), or an option its group does not have, with
     the closest names; None when every override names something that exists (or one does not
-    parse: Hydra reports that itself). Hydra's own keys (``hydra.*``, ``hydra/...``), ``+`` and
+    parse: Hydra reports that itself; or ``hydra.searchpath`` adds config folders, whose groups,
+    options and keys Hydra checks). Hydra's own keys (``hydra.*``, ``hydra/...``), ``+`` and
     ``~`` overrides are left to Hydra."""
     from hydra import compose, initialize_config_module
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -49,6 +50,8 @@ def unknown_override(config_name: str, argv: Sequence[str]) -> str | None:
         missing = _missing_extra(o.key_or_group, option)
         if missing:
             return missing
+    if any(o.key_or_group == "hydra.searchpath" for o in overrides):
+        return None  # the user's config folders: Hydra checks their groups, options and keys
     groups = config_groups(config_name)
     picks, swept = [], set()
     for o in overrides:

@@ -212,3 +212,10 @@ def test_a_choice_whose_extra_is_missing_says_what_to_install(monkeypatch):
         "hydra/sweeper=optuna needs dpocc's optional dependencies 'search': pip install "
         "'dpocc[search]' (or, in a checkout, pip install -e '.[search]')"
     )
+
+
+def test_config_folders_of_the_users_are_left_to_hydra():
+    from dpocc.overrides import unknown_override
+
+    argv = ["hydra.searchpath=[file:///my/confs]", "model=my_net", "model.width_of_mine=3"]
+    assert unknown_override("train", argv) is None
