@@ -174,8 +174,9 @@ def test_table1_paired_columns_hand_case(tmp_path):
     assert cells[3][10] == "**+5.00 ± 0.00**"  # the same offset in every window
     # IS (unit 1) shows the same numbers as MSE x1e-2, in its own columns
     assert cells[1][14] == cells[1][10]
-    assert "reference row, Double-prong" in notes[0] and "over the 3 test windows" in notes[0]
-    assert "**Bold**: resolved, |Δ| > 2 SE" in notes[0] and "MSE: Persistence" in notes[0]
+    assert notes[0].startswith("↓: lower is better")
+    assert "reference row, Double-prong" in notes[1] and "over the 3 test windows" in notes[1]
+    assert "**Bold**: resolved, |Δ| > 2 SE" in notes[1] and "MSE: Persistence" in notes[1]
     with (tmp_path / "table1.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert rows[1]["reference"] == "Double-prong" and rows[1]["seeds"] == "1"
@@ -224,5 +225,5 @@ def test_table1_old_results_seeds_and_mismatched_windows(tmp_path, capsys):
     out = tmp_path / "r"
     with pytest.raises(SystemExit):
         report_main([str(ref), "--baselines", str(other / "vacuous"), "--out", str(out)])
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "warning" not in ln]
     assert len(err) == 1 and "were scored on different windows (3 and 2" in err[0]
