@@ -100,17 +100,27 @@ def test_a_misspelt_or_mistyped_override_names_the_key(override, message):
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("source.lidr.columns=1", "Key 'lidr' not in 'SimConfig'"),
-        ("eogm.ground.flatnes=0.1", "Key 'flatnes' not in 'GroundConfig'"),
-        ("dataset.tset.stride=5", "Key 'tset' not in 'DatasetConfig'"),
+        (
+            "source.lidr.columns=1",
+            "source.lidr.columns: no such setting (did you mean source.lidar.columns?)",
+        ),
+        (
+            "eogm.ground.flatnes=0.1",
+            "eogm.ground.flatnes: no such setting (did you mean eogm.ground.flatness?)",
+        ),
+        (
+            "dataset.tset.stride=5",
+            "dataset.tset.stride: no such setting (did you mean dataset.test.stride?)",
+        ),
     ],
 )
 def test_the_command_refuses_a_misspelt_override(tmp_path, override, message):
     """``python -m dpocc.generate`` with a typo in source.*, eogm.* or its own keys: exit 1 with
-    the key's name, before anything is written."""
+    one line naming the key and the closest one, before anything is written."""
     res = _python(tmp_path, "-m", "dpocc.generate", override, f"out_dir={tmp_path / 'out'}")
     assert res.returncode == 1, res.stderr[-2000:]
-    assert message in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"dpocc.generate: error: {message}")
     assert not (tmp_path / "out").exists()
 
 
