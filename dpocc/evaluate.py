@@ -167,10 +167,10 @@ def evaluate_run(
         raise ConfigError(f"split must be 'test' or 'val', got {split!r}")
     cfg = OmegaConf.load(cfg_path)
     out = Path(out_dir) if out_dir is not None else run_dir / rundir.EVAL
+    ckpt = find_checkpoint(run_dir, checkpoint)
+    module = load_forecaster(ckpt)  # first: a refused file is reported before anything else
     dataset = identity.dataset_identity(data_root if data_root is not None else cfg.data.root)
     identity.refuse_other_dataset(out / f"{split}_metrics.json", dataset)
-    ckpt = find_checkpoint(run_dir, checkpoint)
-    module = load_forecaster(ckpt)
     module.configure_evaluation(extrap_start)
     module.test_metrics = metric_set(module.horizon, record_windows=True)
     ids = WindowIds()
