@@ -102,7 +102,8 @@ def test_tensorboard_hparams_hold_the_swept_values_and_the_real_metrics(sweep):
             run = job / stage
             summary = json.loads((run / "metrics.json").read_text())
             acc, hparams = _events(run)
-            assert hparams["loss.alpha"] == alpha and hparams["stage"] == stage
+            assert hparams["alpha"] == alpha and hparams["stage"] == stage
+            assert "loss.alpha" not in hparams  # logged once, as the module's alpha
             assert hparams["model"] == "PredNet"
             for split, key in (("val", "val_best"), ("test", "test")):
                 for metric in ("mse", "dynamic_mse", "is"):
