@@ -214,9 +214,7 @@ class Pipeline:
             times = json.loads(path.read_text()) if path.is_file() else {}
             key = str(run.relative_to(self.out))
             times[key] = round(times.get(key, 0.0) + seconds, 1)
-            tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
-            tmp.replace(path)
+            write_text(path, json.dumps(times, indent=1, sort_keys=True))
 
     def _stage1_checkpoint(self, model: str, seed: int | None = None) -> Path:
         return rundir.find_checkpoint(self.run_dir(model, "one_step", seed), "best")

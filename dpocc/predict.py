@@ -26,10 +26,9 @@ from typing import Any
 import numpy as np
 
 from dpocc.errors import ConfigError, one_line_errors
+from dpocc.evaluate import PAPER_EXTRAP_START, STEP_SECONDS
 
 __all__ = ["main", "predict_windows"]
-
-PAPER_EXTRAP_START = 5
 
 
 def predict_windows(
@@ -61,7 +60,6 @@ def predict_windows(
     from omegaconf import OmegaConf
 
     from dpocc import rundir
-    from dpocc.evaluate import STEP_SECONDS
     from dpocc.forecaster import load_forecaster
     from dpocc.identity import dataset_identity
     from dpocc.shards import ShardDataset
