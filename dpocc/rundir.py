@@ -93,7 +93,7 @@ RUN_FILES = (CONFIG, OVERRIDES, CHECKPOINTS, "tb", "csv", METRICS)
 def relocate(value: Any, old: str, new: str) -> Any:
     """``value`` (strings, nested in dicts, as keys too, and lists) with every path that is
     ``old`` or inside it rewritten to start with ``new``: a run directory that moved, or the
-    ``${run_dir}`` placeholder of ``config.yaml``."""
+    ``${run_dir}`` interpolation that ``config.yaml`` writes for paths inside the run."""
     if isinstance(value, str) and (value == old or value.startswith(old + os.sep)):
         return new + value[len(old) :]
     if isinstance(value, dict):
